@@ -1,0 +1,197 @@
+"""The actor service: plays the game epsilon-greedily and publishes its experience."""
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import zenoh
+
+from proto.keys import Keys
+from proto.messages import (ActorStatus, Episode, FRAME_H, FRAME_W, Progress, TransitionChunk,
+                            WireError, Weights, decode, encode)
+from proto.network import QNetwork, WeightsMismatch, load_weights
+from proto.transport import (DEFAULT_ROUTER, Rejections, defended, open_client,
+                             reliable_publisher, status_publisher)
+
+from .env import ChromeDinoEnv
+
+log = logging.getLogger("actor")
+
+
+@dataclass
+class ActorSettings:
+    router: str = DEFAULT_ROUTER
+    """Zenoh router endpoint to connect to."""
+    run: str = "dino"
+    """Run id: namespaces every key of this run."""
+    id: str = ""
+    """Actor id, unique in the run (default: <hostname>-<pid>)."""
+    frame_skip: int = 4
+    """Game frames per action."""
+    n_actions: int = 2
+    """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
+    chunk_steps: int = 32
+    """Steps per published chunk (an episode's end flushes the chunk early)."""
+    epsilon: float = 0.1
+    """Epsilon used until the learner's first progress message arrives."""
+    max_steps: int = 0
+    """Truncate episodes after this many steps (0: no cap)."""
+    seed: int = -1
+    """Seed of the game and of exploration (-1: derived from the actor id)."""
+    transport: str = "websocket"
+    """How steps reach the browser: websocket (DevTools, fast) or selenium (execute_script)."""
+
+
+class _Chunk:
+    """The steps not yet published."""
+
+    def __init__(self, capacity: int) -> None:
+        self.frames = np.zeros((capacity, FRAME_H, FRAME_W), np.uint8)
+        self.first = np.zeros(capacity, np.uint8)
+        self.actions = np.zeros(capacity, np.uint8)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.terminals = np.zeros(capacity, np.uint8)
+        self.epsilons = np.zeros(capacity, np.float32)
+        self.n = 0
+
+    def add(self, frame, first, action, reward, terminal, epsilon) -> None:
+        i = self.n
+        self.frames[i], self.first[i], self.actions[i] = frame, first, action
+        self.rewards[i], self.terminals[i], self.epsilons[i] = reward, terminal, epsilon
+        self.n += 1
+
+    def full(self) -> bool:
+        return self.n == len(self.first)
+
+    def take(self, actor: str, seq: int, policy_version: int) -> TransitionChunk:
+        n, self.n = self.n, 0
+        return TransitionChunk(actor, seq, policy_version, self.frames[:n].copy(),
+                               self.first[:n].copy(), self.actions[:n].copy(),
+                               self.rewards[:n].copy(), self.terminals[:n].copy(),
+                               self.epsilons[:n].copy())
+
+
+class Policy:
+    """Epsilon-greedy over the newest weights received; weights arrive on Zenoh threads."""
+
+    def __init__(self, n_actions: int, epsilon: float, rng: np.random.Generator) -> None:
+        self.net = QNetwork(n_actions).eval()
+        self.version = 0
+        self.epsilon = epsilon
+        self.rng = rng
+        self.rejections = Rejections("actor")
+        self._pending: Weights | None = None
+        self._lock = threading.Lock()
+
+    def offer(self, msg: Weights, where: str = "") -> None:
+        if msg.arch != self.net.arch:
+            self.rejections.add("wrong_arch", where)
+            return
+        with self._lock:
+            if msg.version > max(self.version, self._pending.version if self._pending else 0):
+                self._pending = msg
+
+    def on_progress(self, msg: Progress, _where: str = "") -> None:
+        self.epsilon = msg.epsilon
+
+    def refresh(self) -> None:
+        """Switch to the newest weights offered, if any (on the acting thread)."""
+        with self._lock:
+            msg, self._pending = self._pending, None
+        if msg is not None:
+            try:
+                load_weights(self.net, msg)
+                self.version = msg.version
+            except WeightsMismatch as exc:
+                self.rejections.add("wrong_arch", str(exc))
+
+    def act(self, obs: np.ndarray) -> int:
+        if self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.net.n_actions))
+        with torch.no_grad():
+            return int(self.net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+
+
+def _fetch_latest(session: zenoh.Session, keys: Keys, policy: Policy) -> None:
+    for reply in session.get(keys.weights_latest, timeout=3.0):
+        if reply.ok is not None:
+            try:
+                policy.offer(decode(reply.ok.payload.to_bytes(), Weights))
+            except WireError as exc:
+                policy.rejections.add(exc.reason, keys.weights_latest)
+
+
+def run(settings: ActorSettings, stop: threading.Event) -> None:
+    torch.set_num_threads(1)
+    actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
+    keys = Keys(settings.run)
+    seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)
+    policy = Policy(settings.n_actions, settings.epsilon, np.random.default_rng(seed))
+    env = ChromeDinoEnv(frame_skip=settings.frame_skip, n_actions=settings.n_actions,
+                        max_steps=settings.max_steps or None, transport=settings.transport)
+    try:
+        env.browser  # launch now: a missing browser fails before anything is published
+        with open_client(settings.router) as session:
+            _play(settings, actor_id, keys, seed, env, policy, session, stop)
+    finally:
+        env.close()
+
+
+def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: ChromeDinoEnv,
+          policy: Policy, session: zenoh.Session, stop: threading.Event) -> None:
+    session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
+    session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
+    chunks = reliable_publisher(session, keys.transitions(actor_id))
+    episodes_pub = reliable_publisher(session, keys.episodes(actor_id))
+    status_pub = status_publisher(session, keys.actor_status(actor_id))
+    token = session.liveliness().declare_token(keys.alive("actor", actor_id))
+    _fetch_latest(session, keys, policy)
+    policy.refresh()
+    log.info("actor %s up: run %s, weights v%d", actor_id, settings.run, policy.version)
+
+    chunk = _Chunk(settings.chunk_steps)
+    seq = env_steps = episodes = 0
+    next_status = 0.0
+
+    def flush() -> None:
+        nonlocal seq
+        if chunk.n:
+            chunks.put(encode(chunk.take(actor_id, seq, policy.version)))
+            seq += 1
+
+    obs, info = env.reset(seed=seed)
+    chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
+    while not stop.is_set():
+        policy.refresh()
+        epsilon = policy.epsilon
+        action = policy.act(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        env_steps += 1
+        if info.get("browser_restarted"):
+            log.warning("actor %s: the browser was restarted; episode truncated", actor_id)
+        else:
+            chunk.add(obs[-1], 0, action, reward, int(terminated), epsilon)
+        if terminated or truncated:
+            episodes += 1
+            episodes_pub.put(encode(Episode(actor_id, info["score"], info["steps"], bool(truncated))))
+            flush()
+            obs, info = env.reset()
+            chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
+        if chunk.full():
+            flush()
+        now = time.monotonic()
+        if now >= next_status:
+            status_pub.put(encode(ActorStatus(actor_id, env_steps, episodes, policy.version,
+                                              policy.epsilon)))
+            next_status = now + 1.0
+    flush()
+    status_pub.put(encode(ActorStatus(actor_id, env_steps, episodes, policy.version, policy.epsilon)))
+    token.undeclare()
+    log.info("actor %s stopping after %d steps, %d episodes", actor_id, env_steps, episodes)

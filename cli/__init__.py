@@ -1,0 +1,1 @@
+"""The ``dino`` command: one sub-command per service, and ``up`` to run them all."""

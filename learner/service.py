@@ -1,0 +1,166 @@
+"""The learner service: pulls batches from the replay, trains, broadcasts weights."""
+from __future__ import annotations
+
+import copy
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+
+import torch
+import zenoh
+
+from proto.keys import Keys
+from proto.messages import Batch, Progress, SampleRequest, WireError, decode, encode
+from proto.network import QNetwork, to_weights
+from proto.transport import MSGPACK, open_client, reliable_publisher, status_publisher
+
+from .loss import batch_loss
+from .metrics import MetricsLog
+from .monitor import Monitor
+from .settings import LearnerSettings, epsilon_at
+
+log = logging.getLogger("learner")
+
+
+class Trainer:
+    """The online and target networks and one gradient step on a Batch."""
+
+    def __init__(self, settings: LearnerSettings) -> None:
+        torch.manual_seed(settings.seed)
+        self.settings = settings
+        self.online = QNetwork(settings.n_actions)
+        self.target = copy.deepcopy(self.online)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr)
+        self.updates = 0
+        self.samples = 0
+
+    def step(self, batch: Batch) -> float:
+        frames = torch.from_numpy(batch.frames)
+        loss, _ = batch_loss(
+            self.settings.algo, self.online, self.target, self.settings.gamma,
+            obs=frames[:, :-1], actions=torch.from_numpy(batch.actions),
+            rewards=torch.from_numpy(batch.rewards),
+            terminals=torch.from_numpy(batch.terminals).float(), next_obs=frames[:, 1:],
+            next_epsilons=torch.from_numpy(batch.next_epsilons))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.updates += 1
+        self.samples += len(batch)
+        if self.updates % self.settings.target_sync == 0:
+            self.target.load_state_dict(self.online.state_dict())
+        return float(loss)
+
+
+class Prefetcher:
+    """Keeps up to ``depth`` batches requested ahead, on its own thread."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, batch_size: int, depth: int,
+                 stop: threading.Event) -> None:
+        self.batches: queue.Queue[Batch] = queue.Queue(maxsize=depth)
+        self.waiting_for_data = True
+        self._querier = session.declare_querier(keys.sample, timeout=5.0)
+        self._request = encode(SampleRequest(batch_size))
+        self._stop = stop
+        self.thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
+
+    def _fetch(self) -> Batch | None:
+        for reply in self._querier.get(payload=self._request):
+            if reply.ok is None:
+                continue
+            try:
+                return decode(reply.ok.payload.to_bytes(), Batch)
+            except WireError as exc:
+                log.warning("replay sent a bad batch (%s)", exc.reason)
+        return None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            batch = self._fetch()
+            if batch is None or len(batch) == 0:
+                self.waiting_for_data = True
+                self._stop.wait(0.2)  # no replay yet, or fewer transitions than its min size
+                continue
+            self.waiting_for_data = False
+            while not self._stop.is_set():
+                try:
+                    self.batches.put(batch, timeout=0.2)
+                    break
+                except queue.Full:
+                    pass
+
+
+class WeightsBroadcaster:
+    """Publishes each new version and answers requests for the latest one."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+        self.version = 0
+        self._latest: bytes | None = None
+        self._pub = reliable_publisher(session, keys.weights)
+        self._queryable = session.declare_queryable(keys.weights_latest, self._answer)
+
+    def publish(self, net: QNetwork) -> None:
+        self.version += 1
+        payload = encode(to_weights(net, self.version))
+        self._latest = payload
+        self._pub.put(payload)
+
+    def _answer(self, query: zenoh.Query) -> None:
+        latest = self._latest
+        if latest is not None:
+            query.reply(query.key_expr, latest, encoding=MSGPACK)
+
+
+def run(settings: LearnerSettings, stop: threading.Event) -> None:
+    torch.set_num_threads(settings.torch_threads)
+    keys = Keys(settings.run)
+    trainer = Trainer(settings)
+    monitor = Monitor()
+    with open_client(settings.router) as session:
+        monitor.attach(session, keys)
+        weights = WeightsBroadcaster(session, keys)
+        weights.publish(trainer.online)
+        progress_pub = status_publisher(session, keys.progress)
+        prefetch = Prefetcher(session, keys, settings.batch_size, settings.prefetch, stop)
+        prefetch.thread.start()
+        token = session.liveliness().declare_token(keys.alive("learner", "0"))
+
+        def counters(loss: float | None) -> dict:
+            fleet = monitor.snapshot()
+            return {**fleet, "updates": trainer.updates, "samples": trainer.samples,
+                    "epsilon": epsilon_at(settings, fleet["env_steps"]), "loss": loss,
+                    "weights_version": weights.version,
+                    "waiting_for_data": prefetch.waiting_for_data}
+
+        run_dir = Path(settings.runs_dir) / settings.run
+        metrics = MetricsLog(run_dir / "metrics.jsonl", time.time(), counters(None))
+        log.info("learner up: run %s, algo %s, logging to %s every %.0f s", settings.run,
+                 settings.algo, run_dir / "metrics.jsonl", settings.log_interval_s)
+        next_log = time.monotonic() + settings.log_interval_s
+        next_progress = 0.0
+        loss_sum, loss_n = 0.0, 0
+        while not stop.is_set():
+            try:
+                batch = prefetch.batches.get(timeout=0.1)
+            except queue.Empty:
+                batch = None
+            if batch is not None:
+                loss_sum += trainer.step(batch)
+                loss_n += 1
+                if trainer.updates % settings.weights_every == 0:
+                    weights.publish(trainer.online)
+            now = time.monotonic()
+            if now >= next_progress:
+                env_steps = monitor.env_steps()
+                progress_pub.put(encode(Progress(env_steps, epsilon_at(settings, env_steps),
+                                                 weights.version)))
+                next_progress = now + 1.0
+            if now >= next_log:
+                metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
+                loss_sum, loss_n = 0.0, 0
+                next_log = now + settings.log_interval_s
+        token.undeclare()
+        metrics.close()
+        log.info("learner stopping after %d updates, weights v%d", trainer.updates, weights.version)

@@ -1,0 +1,52 @@
+"""Every setting of the learner, in one typed object (the paper's values as defaults)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from proto.transport import DEFAULT_ROUTER
+
+ALGOS = ("dqn", "ddqn", "esarsa")
+
+
+@dataclass
+class LearnerSettings:
+    router: str = DEFAULT_ROUTER
+    """Zenoh router endpoint to connect to."""
+    run: str = "dino"
+    """Run id: namespaces every key, and names the folder runs/<run>/ of logs."""
+    runs_dir: str = "runs"
+    """Folder under which runs/<run>/metrics.jsonl is written."""
+    algo: str = "dqn"
+    """Update rule: dqn (max target), ddqn (online argmax, target evaluates), esarsa (expectation under epsilon-greedy)."""
+    n_actions: int = 2
+    """Actions the network scores: 2 (noop, jump) or 3 (noop, jump, duck)."""
+    batch_size: int = 16
+    """Transitions per gradient step (the paper: 16)."""
+    lr: float = 1e-4
+    """Adam learning rate (the paper: 1e-4)."""
+    gamma: float = 0.99
+    """Discount factor (the paper: 0.99)."""
+    target_sync: int = 1_000
+    """Gradient steps between two copies of the online network into the target network."""
+    epsilon_start: float = 0.1
+    """Exploration epsilon at the start of the run."""
+    epsilon_final: float = 0.0001
+    """Exploration epsilon once the annealing is over."""
+    explore_steps: int = 100_000
+    """Environment steps over which epsilon is annealed linearly (the paper's EXPLORE)."""
+    weights_every: int = 50
+    """Gradient steps between two weight broadcasts."""
+    prefetch: int = 4
+    """Batches requested ahead of training, so the learner never waits on the network."""
+    log_interval_s: float = 10.0
+    """Seconds between two lines of the learner log (and rows of metrics.jsonl)."""
+    torch_threads: int = 1
+    """CPU threads for torch (actors and browsers need the other cores)."""
+    seed: int = 0
+    """Seed of the network's initial weights."""
+
+
+def epsilon_at(settings: LearnerSettings, env_steps: int) -> float:
+    """Linear annealing from epsilon_start to epsilon_final over explore_steps env steps."""
+    frac = min(1.0, env_steps / max(1, settings.explore_steps))
+    return settings.epsilon_start + frac * (settings.epsilon_final - settings.epsilon_start)

@@ -1,0 +1,377 @@
+"""Versioned msgpack messages exchanged by the services, with defended decoders.
+
+Every message is a msgpack map with ``t`` (message type) and ``v`` (version) plus its
+fields. ``decode`` checks size, type, version, field types and array sizes before it
+builds anything, and raises ``WireError`` with a short reason otherwise.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+FRAME_H = 80
+FRAME_W = 80
+FRAME_BYTES = FRAME_H * FRAME_W
+STACK = 4
+"""Frames per observation; a transition's s and s' share STACK - 1 of them."""
+
+MAX_CHUNK_STEPS = 1024
+MAX_BATCH = 4096
+MAX_ID_LEN = 64
+
+
+class WireError(ValueError):
+    """A payload that is not a valid message. ``reason`` is a short, countable label."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def _array(raw: Any, dtype: str, count: int, name: str) -> np.ndarray:
+    if not isinstance(raw, bytes):
+        raise WireError("bad_field_type", name)
+    dt = np.dtype(dtype)
+    if len(raw) != count * dt.itemsize:
+        raise WireError("bad_shape", f"{name}: {len(raw)} bytes for {count} x {dtype}")
+    return np.frombuffer(raw, dtype=dt)
+
+
+def _ident(raw: Any, name: str) -> str:
+    if not isinstance(raw, str) or not raw or len(raw) > MAX_ID_LEN or "/" in raw:
+        raise WireError("bad_field_type", name)
+    return raw
+
+
+def _int(raw: Any, name: str, lo: int = 0) -> int:
+    if isinstance(raw, bool) or not isinstance(raw, int) or raw < lo:
+        raise WireError("bad_field_type", name)
+    return raw
+
+
+def _float(raw: Any, name: str) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise WireError("bad_field_type", name)
+    return float(raw)
+
+
+@dataclass
+class TransitionChunk:
+    """Consecutive steps of one actor. Each 80x80 frame crosses the wire once.
+
+    Step i carries the frame observed after ``actions[i]``; ``first[i] == 1`` marks the
+    reset frame of a new episode (its action, reward and terminal are unused).
+    The replay rebuilds the stacks of STACK frames from these.
+    """
+
+    TYPE: ClassVar[str] = "chunk"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4096
+
+    actor: str
+    seq: int
+    policy_version: int
+    frames: np.ndarray  # (n, 80, 80) uint8
+    first: np.ndarray  # (n,) uint8
+    actions: np.ndarray  # (n,) uint8
+    rewards: np.ndarray  # (n,) float32
+    terminals: np.ndarray  # (n,) uint8
+    epsilons: np.ndarray  # (n,) float32, the epsilon that chose actions[i]
+
+    def __len__(self) -> int:
+        return len(self.first)
+
+    def fields(self) -> dict:
+        return {
+            "actor": self.actor, "seq": self.seq, "policy_version": self.policy_version,
+            "n": len(self),
+            "frames": np.ascontiguousarray(self.frames, np.uint8).tobytes(),
+            "first": np.ascontiguousarray(self.first, np.uint8).tobytes(),
+            "actions": np.ascontiguousarray(self.actions, np.uint8).tobytes(),
+            "rewards": np.ascontiguousarray(self.rewards, np.float32).tobytes(),
+            "terminals": np.ascontiguousarray(self.terminals, np.uint8).tobytes(),
+            "epsilons": np.ascontiguousarray(self.epsilons, np.float32).tobytes(),
+        }
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "TransitionChunk":
+        n = _int(d.get("n"), "n", 1)
+        if n > MAX_CHUNK_STEPS:
+            raise WireError("too_large", f"{n} steps")
+        return cls(
+            actor=_ident(d.get("actor"), "actor"),
+            seq=_int(d.get("seq"), "seq"),
+            policy_version=_int(d.get("policy_version"), "policy_version"),
+            frames=_array(d.get("frames"), "u1", n * FRAME_BYTES, "frames").reshape(n, FRAME_H, FRAME_W),
+            first=_array(d.get("first"), "u1", n, "first"),
+            actions=_array(d.get("actions"), "u1", n, "actions"),
+            rewards=_array(d.get("rewards"), "<f4", n, "rewards"),
+            terminals=_array(d.get("terminals"), "u1", n, "terminals"),
+            epsilons=_array(d.get("epsilons"), "<f4", n, "epsilons"),
+        )
+
+
+@dataclass
+class Episode:
+    """One finished episode of one actor; ``score`` is the game's own, as shown."""
+
+    TYPE: ClassVar[str] = "episode"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 1024
+
+    actor: str
+    score: int
+    length: int  # agent steps
+    truncated: bool
+
+    def fields(self) -> dict:
+        return {"actor": self.actor, "score": self.score, "length": self.length,
+                "truncated": self.truncated}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "Episode":
+        truncated = d.get("truncated")
+        if not isinstance(truncated, bool):
+            raise WireError("bad_field_type", "truncated")
+        return cls(_ident(d.get("actor"), "actor"), _int(d.get("score"), "score"),
+                   _int(d.get("length"), "length"), truncated)
+
+
+@dataclass
+class ActorStatus:
+    """An actor's cumulative counters, published about once a second."""
+
+    TYPE: ClassVar[str] = "actor_status"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 1024
+
+    actor: str
+    env_steps: int
+    episodes: int
+    policy_version: int
+    epsilon: float
+
+    def fields(self) -> dict:
+        return {"actor": self.actor, "env_steps": self.env_steps, "episodes": self.episodes,
+                "policy_version": self.policy_version, "epsilon": self.epsilon}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "ActorStatus":
+        return cls(_ident(d.get("actor"), "actor"), _int(d.get("env_steps"), "env_steps"),
+                   _int(d.get("episodes"), "episodes"),
+                   _int(d.get("policy_version"), "policy_version"),
+                   _float(d.get("epsilon"), "epsilon"))
+
+
+@dataclass
+class Progress:
+    """The learner's schedule for actors: epsilon to act with and the newest weights."""
+
+    TYPE: ClassVar[str] = "progress"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 1024
+
+    env_steps: int
+    epsilon: float
+    weights_version: int
+
+    def fields(self) -> dict:
+        return {"env_steps": self.env_steps, "epsilon": self.epsilon,
+                "weights_version": self.weights_version}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "Progress":
+        return cls(_int(d.get("env_steps"), "env_steps"), _float(d.get("epsilon"), "epsilon"),
+                   _int(d.get("weights_version"), "weights_version"))
+
+
+@dataclass
+class SampleRequest:
+    """The learner asks the replay for a batch of ``batch`` transitions."""
+
+    TYPE: ClassVar[str] = "sample_request"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 256
+
+    batch: int
+
+    def fields(self) -> dict:
+        return {"batch": self.batch}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "SampleRequest":
+        batch = _int(d.get("batch"), "batch", 1)
+        if batch > MAX_BATCH:
+            raise WireError("too_large", f"batch {batch}")
+        return cls(batch)
+
+
+@dataclass
+class Batch:
+    """Sampled transitions. ``frames[i, :STACK]`` is s, ``frames[i, 1:]`` is s'.
+
+    ``next_epsilons`` is the epsilon the actor used in s' (for Expected SARSA) and
+    ``next_actions`` the action it took there (255 where s' ended the episode).
+    An empty batch (n = 0) means the replay holds too little data yet.
+    """
+
+    TYPE: ClassVar[str] = "batch"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = MAX_BATCH * ((STACK + 1) * FRAME_BYTES + 32) + 4096
+
+    frames: np.ndarray  # (n, STACK + 1, 80, 80) uint8
+    actions: np.ndarray  # (n,) uint8
+    rewards: np.ndarray  # (n,) float32
+    terminals: np.ndarray  # (n,) uint8
+    next_actions: np.ndarray  # (n,) uint8
+    next_epsilons: np.ndarray  # (n,) float32
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def fields(self) -> dict:
+        return {
+            "n": len(self),
+            "frames": np.ascontiguousarray(self.frames, np.uint8).tobytes(),
+            "actions": np.ascontiguousarray(self.actions, np.uint8).tobytes(),
+            "rewards": np.ascontiguousarray(self.rewards, np.float32).tobytes(),
+            "terminals": np.ascontiguousarray(self.terminals, np.uint8).tobytes(),
+            "next_actions": np.ascontiguousarray(self.next_actions, np.uint8).tobytes(),
+            "next_epsilons": np.ascontiguousarray(self.next_epsilons, np.float32).tobytes(),
+        }
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "Batch":
+        n = _int(d.get("n"), "n")
+        if n > MAX_BATCH:
+            raise WireError("too_large", f"batch {n}")
+        per = (STACK + 1) * FRAME_BYTES
+        return cls(
+            frames=_array(d.get("frames"), "u1", n * per, "frames").reshape(n, STACK + 1, FRAME_H, FRAME_W),
+            actions=_array(d.get("actions"), "u1", n, "actions"),
+            rewards=_array(d.get("rewards"), "<f4", n, "rewards"),
+            terminals=_array(d.get("terminals"), "u1", n, "terminals"),
+            next_actions=_array(d.get("next_actions"), "u1", n, "next_actions"),
+            next_epsilons=_array(d.get("next_epsilons"), "<f4", n, "next_epsilons"),
+        )
+
+
+@dataclass
+class ReplayStats:
+    """The replay's cumulative counters, published about once a second."""
+
+    TYPE: ClassVar[str] = "replay_stats"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 256 * 1024
+
+    size: int
+    capacity: int
+    inserted: int  # transitions accepted since start
+    sampled: int  # transitions handed out in batches since start
+    rejected: dict = field(default_factory=dict)  # reason -> count
+    actors: dict = field(default_factory=dict)  # actor id -> {"chunks", "lost", "policy_version"}
+
+    def fields(self) -> dict:
+        return {"size": self.size, "capacity": self.capacity, "inserted": self.inserted,
+                "sampled": self.sampled, "rejected": self.rejected, "actors": self.actors}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "ReplayStats":
+        rejected, actors = d.get("rejected"), d.get("actors")
+        if not isinstance(rejected, dict) or not isinstance(actors, dict):
+            raise WireError("bad_field_type", "rejected/actors")
+        if not all(isinstance(k, str) and isinstance(v, int) for k, v in rejected.items()):
+            raise WireError("bad_field_type", "rejected")
+        for k, v in actors.items():
+            if not isinstance(k, str) or not isinstance(v, dict) or not all(
+                    isinstance(x, str) and isinstance(y, int) and not isinstance(y, bool)
+                    for x, y in v.items()):
+                raise WireError("bad_field_type", "actors")
+        return cls(_int(d.get("size"), "size"), _int(d.get("capacity"), "capacity"),
+                   _int(d.get("inserted"), "inserted"), _int(d.get("sampled"), "sampled"),
+                   rejected, actors)
+
+
+@dataclass
+class Weights:
+    """Q-network parameters with a strictly increasing version.
+
+    ``tensors`` maps a parameter name to (dtype, shape, raw little-endian bytes);
+    ``checksum`` is the CRC-32 of all raw bytes in name order.
+    """
+
+    TYPE: ClassVar[str] = "weights"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 256 * 1024 * 1024
+
+    version: int
+    arch: str
+    tensors: dict  # name -> (dtype str, shape tuple, bytes)
+    checksum: int = -1
+
+    def __post_init__(self) -> None:
+        if self.checksum == -1:
+            self.checksum = self.compute_checksum()
+
+    def compute_checksum(self) -> int:
+        crc = 0
+        for name in sorted(self.tensors):
+            crc = zlib.crc32(self.tensors[name][2], crc)
+        return crc
+
+    def fields(self) -> dict:
+        return {"version": self.version, "arch": self.arch, "checksum": self.checksum,
+                "tensors": {k: [dt, list(shape), raw] for k, (dt, shape, raw) in self.tensors.items()}}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "Weights":
+        raw = d.get("tensors")
+        if not isinstance(raw, dict) or not raw:
+            raise WireError("bad_field_type", "tensors")
+        tensors = {}
+        for name, spec in raw.items():
+            if not isinstance(name, str) or not isinstance(spec, list) or len(spec) != 3:
+                raise WireError("bad_field_type", "tensors")
+            dtype, shape, data = spec
+            if dtype not in ("<f4",) or not isinstance(shape, list) or not isinstance(data, bytes):
+                raise WireError("bad_field_type", f"tensor {name}")
+            if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape):
+                raise WireError("bad_shape", f"tensor {name}")
+            if int(np.prod(shape, dtype=np.int64)) * 4 != len(data):
+                raise WireError("bad_shape", f"tensor {name}")
+            tensors[name] = (dtype, tuple(shape), data)
+        checksum = _int(d.get("checksum"), "checksum")
+        msg = cls(_int(d.get("version"), "version"), _ident(d.get("arch"), "arch"), tensors, checksum)
+        if msg.compute_checksum() != checksum:
+            raise WireError("bad_checksum", f"weights v{msg.version}")
+        return msg
+
+
+MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Progress,
+                                     SampleRequest, Batch, ReplayStats, Weights)}
+
+
+def encode(msg) -> bytes:
+    """The msgpack bytes of a message."""
+    return msgpack.packb({"t": msg.TYPE, "v": msg.VERSION, **msg.fields()}, use_bin_type=True)
+
+
+def decode(payload: bytes, kind):
+    """Decode ``payload`` as a message of class ``kind`` or raise WireError."""
+    if len(payload) > kind.MAX_BYTES:
+        raise WireError("too_large", f"{len(payload)} bytes")
+    try:
+        d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError("not_msgpack", type(exc).__name__) from None
+    if not isinstance(d, dict):
+        raise WireError("not_a_map")
+    if d.get("t") != kind.TYPE:
+        raise WireError("wrong_type", repr(d.get("t"))[:40])
+    if d.get("v") != kind.VERSION:
+        raise WireError("wrong_version", repr(d.get("v"))[:40])
+    return kind.from_fields(d)

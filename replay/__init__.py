@@ -1,0 +1,1 @@
+"""The replay service: a frame-deduplicated ring of transitions, sampled over Zenoh."""
