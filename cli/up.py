@@ -62,9 +62,14 @@ def _group_alive(proc: subprocess.Popen) -> bool:
 
 
 def stop_all(procs: list[tuple[str, subprocess.Popen]]) -> None:
-    """SIGTERM every group (actors first, router last), then SIGKILL what outlives the grace."""
+    """SIGTERM every service (actors first, router last), then SIGKILL what is left.
+
+    Only the service's own process gets SIGTERM, so an actor closes its browser itself;
+    the group SIGKILL afterwards takes whatever a service left behind.
+    """
     for _, proc in reversed(procs):
-        _signal_group(proc, signal.SIGTERM)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
     deadline = time.monotonic() + STOP_GRACE_S
     for name, proc in reversed(procs):
         try:

@@ -37,13 +37,13 @@ class Trainer:
         self.samples = 0
 
     def step(self, batch: Batch) -> float:
-        frames = torch.from_numpy(batch.frames)
+        frames = torch.tensor(batch.frames)  # a copy: decoded arrays are read-only views
         loss, _ = batch_loss(
             self.settings.algo, self.online, self.target, self.settings.gamma,
-            obs=frames[:, :-1], actions=torch.from_numpy(batch.actions),
-            rewards=torch.from_numpy(batch.rewards),
-            terminals=torch.from_numpy(batch.terminals).float(), next_obs=frames[:, 1:],
-            next_epsilons=torch.from_numpy(batch.next_epsilons))
+            obs=frames[:, :-1], actions=torch.tensor(batch.actions),
+            rewards=torch.tensor(batch.rewards),
+            terminals=torch.tensor(batch.terminals, dtype=torch.float32), next_obs=frames[:, 1:],
+            next_epsilons=torch.tensor(batch.next_epsilons))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -51,7 +51,7 @@ class Trainer:
         self.samples += len(batch)
         if self.updates % self.settings.target_sync == 0:
             self.target.load_state_dict(self.online.state_dict())
-        return float(loss)
+        return loss.item()
 
 
 class Prefetcher:

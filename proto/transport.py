@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from collections import Counter
@@ -45,8 +46,14 @@ class RouterUnreachable(RuntimeError):
     pass
 
 
-def open_client(router: str, timeout_s: float = 30.0) -> zenoh.Session:
-    """A client session connected to ``router``; RouterUnreachable after ``timeout_s``."""
+def open_client(router: str, timeout_s: float | None = None) -> zenoh.Session:
+    """A client session connected to ``router``; RouterUnreachable after ``timeout_s``.
+
+    The default timeout is DINO_ROUTER_TIMEOUT_S seconds (30), long enough for a router
+    that starts at the same time.
+    """
+    if timeout_s is None:
+        timeout_s = float(os.environ.get("DINO_ROUTER_TIMEOUT_S", "30"))
     deadline = time.monotonic() + timeout_s
     while True:
         try:

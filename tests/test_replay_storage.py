@@ -1,0 +1,386 @@
+"""FrameRing: stacks, episode boundaries, eviction, memory and sampling."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from proto.messages import FRAME_H, FRAME_W, STACK
+from replay.storage import NO_ACTION, FrameRing
+
+Key = tuple[int, int, int]  # (actor, episode, step)
+
+
+def make_frame(key: Key) -> np.ndarray:
+    """A frame whose first pixels encode ``key`` and whose other pixels depend on it."""
+    a, e, s = key
+    f = np.full((FRAME_H, FRAME_W), (a * 31 + e * 7 + s) % 256, np.uint8)
+    f[0, :5] = (a, e >> 8, e & 255, s >> 8, s & 255)
+    return f
+
+
+def frame_key(f: np.ndarray) -> Key:
+    p = f[0, :5].astype(int)
+    return int(p[0]), int(p[1] << 8 | p[2]), int(p[3] << 8 | p[4])
+
+
+def action_of(key: Key) -> int:
+    return sum(key) % 3
+
+
+def reward_of(key: Key) -> float:
+    return float(np.float32(key[2] * 0.5 + key[0]))
+
+
+def epsilon_of(key: Key) -> float:
+    return float(np.float32(0.01 * (sum(key) % 50)))
+
+
+@dataclass
+class Step:
+    key: Key
+    seg: int  # step at which the linked run containing this frame starts
+    terminal: bool
+
+    @property
+    def is_transition(self) -> bool:
+        return self.key[2] > self.seg
+
+
+@dataclass
+class Actor:
+    """Emits the steps of consecutive episodes; episode e lasts lengths[e % len] steps."""
+
+    aid: int
+    lengths: list[int]
+    ep: int = 0
+    step: int = 0
+
+    @property
+    def name(self) -> str:
+        return f"actor-{self.aid}"
+
+    def emit(self, n: int) -> list[tuple[Key, bool, bool]]:
+        out = []
+        for _ in range(n):
+            length = self.lengths[self.ep % len(self.lengths)]
+            out.append(((self.aid, self.ep, self.step), self.step == 0, self.step == length))
+            if self.step == length:
+                self.ep, self.step = self.ep + 1, 0
+            else:
+                self.step += 1
+        return out
+
+
+class Feeder:
+    """Feeds actors' chunks to a ring and models what the ring should hold.
+
+    The model follows the specification, not the ring's internals: frames get global
+    write ids; before a chunk is linked, the oldest frames go so that the chunk fits in
+    the ring's slots; after it, the oldest frames go until at most ``capacity``
+    transitions are held.
+    """
+
+    def __init__(self, capacity: int, headroom: int | None = None) -> None:
+        self.ring = FrameRing(capacity, headroom)
+        self.capacity = capacity
+        self.slots = capacity + (capacity // 32 + 64 if headroom is None else headroom)
+        self.steps: dict[Key, Step] = {}
+        self.wid: dict[Key, int] = {}
+        self.order: list[Key] = []  # transitions in insertion order
+        self.last: dict[str, Key] = {}
+        self.broken: set[str] = set()
+        self.next_wid = 0
+        self.oldest = 0
+
+    def feed(self, actor: Actor, n: int, drop: bool = False) -> int | None:
+        emitted = actor.emit(n)
+        if drop:
+            self.broken.add(actor.name)
+            return None
+        continues = actor.name not in self.broken
+        keys = [k for k, _, _ in emitted]
+        first = np.array([f for _, f, _ in emitted], np.uint8)
+        terminals = np.array([t for _, _, t in emitted], np.uint8)
+        added = self.ring.add(
+            actor.name,
+            np.stack([make_frame(k) for k in keys]),
+            first,
+            np.array([action_of(k) for k in keys], np.uint8),
+            np.array([reward_of(k) for k in keys], np.float32),
+            terminals,
+            np.array([epsilon_of(k) for k in keys], np.float32),
+            continues=continues,
+        )
+        if len(emitted) > self.slots:
+            emitted, continues = emitted[-self.slots:], False
+        self.oldest = max(self.oldest, self.next_wid + len(emitted) - self.slots)
+        prev = self.last.get(actor.name) if continues else None
+        if prev is not None and (self.wid[prev] < self.oldest or self.steps[prev].terminal):
+            prev = None
+        count = 0
+        for key, is_first, terminal in emitted:
+            if is_first:
+                seg = key[2]
+            elif prev is None:
+                seg = key[2]
+            else:
+                seg = self.steps[prev].seg
+            step = Step(key, seg, bool(terminal) and not is_first)
+            self.steps[key] = step
+            self.wid[key] = self.next_wid
+            self.next_wid += 1
+            if step.is_transition:
+                self.order.append(key)
+                count += 1
+            prev = None if step.terminal else key
+        self.last[actor.name] = emitted[-1][0]
+        self.broken.discard(actor.name)
+        held = [k for k in self.order[-self.capacity - len(emitted):] if self.wid[k] >= self.oldest]
+        if len(held) > self.capacity:
+            self.oldest = self.wid[held[-self.capacity - 1]] + 1
+        assert added == count
+        assert self.ring.size == len(self.sampleable())
+        return added
+
+    def oldest_frame(self, key: Key) -> Key:
+        a, e, s = key
+        return a, e, max(self.steps[key].seg, s - STACK)
+
+    def sampleable(self) -> set[Key]:
+        return {k for k in self.order[-self.capacity:]
+                if self.wid[k] >= self.oldest and self.wid[self.oldest_frame(k)] >= self.oldest}
+
+    def successor(self, step: Step) -> Step | None:
+        a, e, s = step.key
+        nxt = self.steps.get((a, e, s + 1))
+        if step.terminal or nxt is None or nxt.seg != step.seg:
+            return None
+        return nxt
+
+    def check(self, batch) -> list[Key]:
+        """Assert every sampled transition is exactly right; return their keys."""
+        allowed = self.sampleable()
+        all_keys = [[frame_key(f) for f in stack] for stack in batch.frames]
+        expected = np.array([[make_frame(k) for k in keys] for keys in all_keys], np.uint8)
+        assert np.array_equal(batch.frames, expected.reshape(batch.frames.shape))
+        out = []
+        for i, keys in enumerate(all_keys):
+            a, e, s = keys[-1]
+            step = self.steps[keys[-1]]
+            assert keys[-1] in allowed, keys
+            assert keys == [(a, e, max(step.seg, s - k)) for k in range(STACK, -1, -1)]
+            assert batch.actions[i] == action_of(keys[-1])
+            assert batch.rewards[i] == reward_of(keys[-1])
+            assert batch.terminals[i] == step.terminal
+            nxt = self.successor(step)
+            if nxt is None:
+                assert batch.next_actions[i] == NO_ACTION
+                assert batch.next_epsilons[i] == epsilon_of(keys[-1])
+            else:
+                assert batch.next_actions[i] == action_of(nxt.key)
+                assert batch.next_epsilons[i] == epsilon_of(nxt.key)
+            out.append(keys[-1])
+        return out
+
+
+def test_empty_ring_samples_empty_batch():
+    ring = FrameRing(100)
+    b = ring.sample(16, np.random.default_rng(0))
+    assert ring.size == 0 and len(b) == 0
+    assert b.frames.shape == (0, STACK + 1, FRAME_H, FRAME_W)
+
+
+def test_stack_inside_episode_and_padding_at_start():
+    feeder = Feeder(100)
+    ring = feeder.ring
+    actor = Actor(1, [50])
+    assert feeder.feed(actor, 8) == 7  # the reset frame is not a transition
+    assert ring.size == 7
+    rng = np.random.default_rng(1)
+    by_step = {}
+    for _ in range(20):
+        b = ring.sample(16, rng)
+        for i, key in enumerate(feeder.check(b)):
+            by_step[key[2]] = [frame_key(f)[2] for f in b.frames[i]]
+    assert by_step[1] == [0, 0, 0, 0, 1]
+    assert by_step[2] == [0, 0, 0, 1, 2]
+    assert by_step[4] == [0, 1, 2, 3, 4]
+    assert by_step[7] == [3, 4, 5, 6, 7]
+    assert sorted(by_step) == list(range(1, 8))
+
+
+def test_stacks_follow_links_across_chunks():
+    feeder = Feeder(100)
+    ring = feeder.ring
+    a, b = Actor(1, [40]), Actor(2, [40])
+    for n in (3, 1, 2, 5, 1):  # steps of a and b interleave chunk by chunk
+        feeder.feed(a, n)
+        feeder.feed(b, n)
+    rng = np.random.default_rng(2)
+    seen = set()
+    for _ in range(40):
+        seen.update(feeder.check(ring.sample(16, rng)))
+    assert seen == set(feeder.order)
+    assert ring.size == len(feeder.order) == 2 * 11
+
+
+def test_stacks_never_mix_episodes_or_actors():
+    feeder = Feeder(2000)
+    ring = feeder.ring
+    actors = [Actor(1, [3, 9, 1]), Actor(2, [5, 2, 12]), Actor(3, [7])]
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        feeder.feed(actors[rng.integers(3)], int(rng.integers(1, 9)))
+    assert ring.size == len(feeder.order)
+    for _ in range(30):
+        b = ring.sample(64, rng)
+        feeder.check(b)  # one actor and episode, consecutive steps, padded at the start
+        for stack in b.frames:
+            keys = [frame_key(f) for f in stack]
+            assert len({k[:2] for k in keys}) == 1
+            steps = [k[2] for k in keys]
+            assert all(0 <= y - x <= 1 for x, y in zip(steps, steps[1:]))
+
+
+def test_terminal_rewards_and_next_fields():
+    feeder = Feeder(100)
+    ring = feeder.ring
+    actor = Actor(4, [3])
+    feeder.feed(actor, 4)  # steps 0..3, step 3 terminal
+    feeder.feed(actor, 3)  # next episode: steps 0..2, step 2 has no successor yet
+    rng = np.random.default_rng(4)
+    got = {}
+    for _ in range(20):
+        b = ring.sample(16, rng)
+        for i, key in enumerate(feeder.check(b)):
+            got[key] = (int(b.terminals[i]), int(b.next_actions[i]), float(b.next_epsilons[i]),
+                        float(b.rewards[i]), int(b.actions[i]))
+    assert got[(4, 0, 3)][:3] == (1, NO_ACTION, epsilon_of((4, 0, 3)))
+    assert got[(4, 0, 2)][:3] == (0, action_of((4, 0, 3)), epsilon_of((4, 0, 3)))
+    assert got[(4, 1, 2)][:3] == (0, NO_ACTION, epsilon_of((4, 1, 2)))
+    assert got[(4, 1, 1)][3:] == (reward_of((4, 1, 1)), action_of((4, 1, 1)))
+    assert len(got) == 5
+
+
+def test_frame_after_terminal_never_links_even_without_reset_flag():
+    ring = FrameRing(100)
+    zeros = np.zeros(3, np.uint8)
+    frames = np.stack([make_frame((5, 0, s)) for s in range(3)])
+    ring.add("x", frames, np.array([1, 0, 0], np.uint8), zeros, np.zeros(3, np.float32),
+             np.array([0, 1, 0], np.uint8), np.zeros(3, np.float32))
+    assert ring.size == 1  # step 2 followed a terminal step: not a transition
+
+
+def test_continues_false_breaks_the_link():
+    feeder = Feeder(100)
+    ring = feeder.ring
+    actor = Actor(6, [100])
+    assert feeder.feed(actor, 6) == 5  # steps 0..5
+    assert feeder.feed(actor, 4, drop=True) is None  # steps 6..9 lost
+    assert feeder.feed(actor, 6) == 5  # steps 10..15, step 10 starts a new run
+    assert ring.size == 10
+    rng = np.random.default_rng(5)
+    by_step, next_action = {}, {}
+    for _ in range(30):
+        b = ring.sample(16, rng)
+        for i, key in enumerate(feeder.check(b)):
+            by_step[key[2]] = [frame_key(f)[2] for f in b.frames[i]]
+            next_action[key[2]] = int(b.next_actions[i])
+    assert 10 not in by_step
+    assert by_step[11] == [10, 10, 10, 10, 11]
+    assert by_step[14] == [10, 11, 12, 13, 14]
+    assert by_step[5] == [1, 2, 3, 4, 5]
+    assert next_action[5] == NO_ACTION  # its successor was lost
+    assert next_action[4] == action_of((6, 0, 5))
+
+
+def test_unknown_actor_or_evicted_predecessor_starts_a_run():
+    ring = FrameRing(10, headroom=0)
+
+    def add(actor: str, aid: int, steps: range) -> int:
+        n = len(steps)
+        u8, f32 = np.zeros(n, np.uint8), np.zeros(n, np.float32)
+        frames = np.stack([make_frame((aid, 0, s)) for s in steps])
+        return ring.add(actor, frames, u8, u8, f32, u8, f32)
+
+    assert add("new", 7, range(5, 9)) == 3  # unknown actor: step 5 has no predecessor
+    assert add("new", 7, range(9, 11)) == 2  # known and still held: step 9 links to 8
+    assert add("other", 8, range(100, 110)) == 9  # fills the ring, "new" is gone
+    assert add("new", 7, range(11, 14)) == 2  # step 11's predecessor was evicted
+    b = ring.sample(64, np.random.default_rng(10))
+    keys = [[frame_key(f) for f in stack] for stack in b.frames]
+    assert {k[-1] for k in keys if k[-1][0] == 7} == {(7, 0, 12), (7, 0, 13)}
+    assert [(7, 0, 11)] * 4 + [(7, 0, 12)] in keys
+
+
+def test_eviction_keeps_newest_and_stays_consistent():
+    capacity = 50
+    feeder = Feeder(capacity)
+    ring = feeder.ring
+    actors = [Actor(1, [30, 45]), Actor(2, [60])]
+    rng = np.random.default_rng(6)
+    for _ in range(80):
+        feeder.feed(actors[rng.integers(2)], int(rng.integers(1, 12)))
+        assert ring.size <= capacity
+        feeder.check(ring.sample(8, rng))
+    assert len(feeder.order) > 4 * capacity
+    # At most STACK transitions per actor near the oldest frame miss part of a stack.
+    assert ring.size >= capacity - STACK * len(actors)
+    seen = set()
+    for _ in range(20):
+        seen.update(feeder.check(ring.sample(128, rng)))
+    assert len(seen) == ring.size
+    assert seen <= set(feeder.order[-capacity:])
+
+
+@pytest.mark.parametrize("capacity,headroom", [(40, 0), (40, 8), (300, None)])
+def test_random_streams_with_losses(capacity, headroom):
+    feeder = Feeder(capacity, headroom)
+    ring = feeder.ring
+    actors = [Actor(i, [int(x) for x in np.random.default_rng(i).integers(1, 25, 6)])
+              for i in range(3)]
+    rng = np.random.default_rng(capacity + (headroom or 0))
+    for _ in range(150):
+        actor = actors[rng.integers(3)]
+        feeder.feed(actor, int(rng.integers(1, 10)), drop=rng.random() < 0.1)
+        assert ring.size <= capacity
+        feeder.check(ring.sample(8, rng))
+
+
+def test_chunk_longer_than_ring_keeps_newest_steps():
+    feeder = Feeder(8, headroom=0)
+    ring = feeder.ring
+    added = feeder.feed(Actor(9, [100]), 20)
+    assert added == 7 and ring.size == 7  # the oldest kept frame has no predecessor
+    b = ring.sample(32, np.random.default_rng(7))
+    assert min(frame_key(f)[2] for f in b.frames[:, 0]) == 12
+
+
+def test_memory_for_50k_transitions():
+    ring = FrameRing(50_000)
+    assert ring.capacity == 50_000
+    assert ring.nbytes() <= 350e6
+
+
+def test_sampling_is_uniform():
+    feeder = Feeder(1000)
+    ring = feeder.ring
+    actors = [Actor(1, [13, 40]), Actor(2, [25])]
+    for i in range(14):
+        feeder.feed(actors[i % 2], 8)
+    n = ring.size
+    assert n == len(feeder.order) == 106
+    rng = np.random.default_rng(8)
+    draws = 20_000
+    counts = dict.fromkeys(feeder.order, 0)
+    for _ in range(draws // 1000):
+        b = ring.sample(1000, rng)
+        for stack in b.frames:
+            counts[frame_key(stack[-1])] += 1
+    expected = draws / n
+    chi2 = sum((c - expected) ** 2 / expected for c in counts.values())
+    # chi-square with n - 1 degrees of freedom: mean n - 1, standard deviation about 14.
+    assert chi2 < n - 1 + 5 * np.sqrt(2 * (n - 1))
+    assert min(counts.values()) > 0
