@@ -1,0 +1,54 @@
+"""Bad input: one line that names the fix, a non-zero exit, no traceback."""
+import pytest
+
+from conftest import dino
+
+
+def _run(*args, env=None, timeout=60):
+    proc = dino(*args, env=env or {})
+    out, _ = proc.communicate(timeout=timeout)
+    return proc.returncode, out.strip()
+
+
+def _one_line(out: str) -> str:
+    lines = [line for line in out.splitlines() if line.strip()]
+    assert len(lines) == 1, out
+    assert "Traceback" not in out
+    return lines[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (("up", "--algo", "sarsa-lambda"), ["--algo", "invalid choice", "dqn", "--help"]),
+    (("up", "--actors", "two"), ["--actors", "two", "--help"]),
+    (("up", "--actors", "0"), ["--actors", "1 or more"]),
+    (("learner", "--algo", "ppo"), ["--algo", "ddqn"]),
+])
+def test_bad_flags(args, words):
+    rc, out = _run(*args)
+    line = _one_line(out)
+    assert rc == 2
+    for word in words:
+        assert word in line
+
+
+def test_bad_environment_variable():
+    rc, out = _run("up", env={"DINO_ACTORS": "many"})
+    assert rc == 2
+    assert "DINO_ACTORS" in _one_line(out)
+
+
+@pytest.mark.parametrize("missing", ["DINO_CHROMIUM", "DINO_CHROMEDRIVER"])
+def test_missing_browser(missing):
+    for command in ("up", "actor"):
+        rc, out = _run(command, env={missing: "/nonexistent/chrome-thing"})
+        line = _one_line(out)
+        assert rc == 1
+        assert "apt-get install -y chromium chromium-driver" in line
+
+
+@pytest.mark.parametrize("service", ["replay", "learner"])
+def test_no_router(service, router_endpoint):
+    rc, out = _run(service, "--router", router_endpoint, env={"DINO_ROUTER_TIMEOUT_S": "2"})
+    line = _one_line(out)
+    assert rc == 1
+    assert router_endpoint in line and "dino router" in line

@@ -1,0 +1,52 @@
+"""The whole loop, for real: Chromium actor -> Zenoh -> replay -> learner -> weights -> actor."""
+import json
+import signal
+import time
+
+from conftest import browser_processes, dino, wait_for
+
+
+def _rows(path):
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
+    assert not browser_processes(), "a browser from elsewhere is running"
+    metrics = tmp_path / "e2e" / "metrics.jsonl"
+    up = dino("up", "--actors", "1", "--run", "e2e", "--router", router_endpoint,
+              "--runs-dir", str(tmp_path), "--log-interval-s", "3", "--min-size", "300")
+    try:
+        # Trained weights (v2 comes after the learner's first 50 updates) reach the actor.
+        def done():
+            rows = _rows(metrics)
+            return rows if rows and max(rows[-1]["actor_policy_versions"].values() or [0]) >= 2 else None
+        rows = wait_for(done, timeout_s=150, every_s=1)
+        assert rows, f"no trained weights reached the actor; metrics rows: {_rows(metrics)}"
+        stopped_at = time.monotonic()
+        up.send_signal(signal.SIGTERM)
+        out, _ = up.communicate(timeout=30)
+        assert time.monotonic() - stopped_at < 10, "dino up took too long to stop"
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
+    assert up.returncode == 0, out[-3000:]
+    assert not browser_processes(), "Chromium or chromedriver left behind"
+
+    rows = _rows(metrics)
+    last = rows[-1]
+    assert last["transitions"] > 300, "transitions reached the replay"
+    assert last["replay_size"] > 300
+    assert last["updates"] > 0 and last["samples"] == 16 * last["updates"]
+    assert last["weights_version"] >= 2
+    assert last["actors_alive"] == 1 or any(r["actors_alive"] == 1 for r in rows)
+    steps = [r["env_steps"] for r in rows]
+    assert steps == sorted(steps) and steps[-1] > steps[0], f"env_steps must grow: {steps}"
+    for key in ("time", "env_steps", "env_steps_per_s", "transitions_per_s", "updates",
+                "updates_per_s", "samples_per_s", "replay_size", "episodes", "score_mean10",
+                "score_max", "epsilon", "loss", "weights_version", "actors_alive"):
+        assert key in last, key
+    assert last["episodes"] > 0 and last["score_max"] > 0
+    assert "learner INFO" in out and "steps/s" in out, "the learner log shows throughput"
