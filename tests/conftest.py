@@ -5,6 +5,7 @@ import sys
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,12 +25,22 @@ def dino(*args: str, **kwargs) -> subprocess.Popen:
                             text=True, **kwargs)
 
 
-def browser_processes() -> list[str]:
-    """Live Chromium and chromedriver processes (zombies are dead, awaiting their reaper)."""
-    out = subprocess.run(["ps", "-eo", "pid=,stat=,args="], capture_output=True, text=True).stdout
-    rows = (line.split(None, 2) for line in out.splitlines())
-    return [" ".join(r) for r in rows if len(r) == 3 and not r[1].startswith("Z")
-            and ("chromium" in r[2] or "chromedriver" in r[2])]
+def browser_descendants(pid: int) -> list[psutil.Process]:
+    """The Chromium and chromedriver processes under process ``pid``."""
+    return [p for p in psutil.Process(pid).children(recursive=True)
+            if "chrom" in p.name()]
+
+
+def still_running(procs: list[psutil.Process]) -> list[psutil.Process]:
+    """Those of ``procs`` that live on (a zombie is dead, awaiting its reaper)."""
+    alive = []
+    for p in procs:
+        try:
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                alive.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
 
 
 @pytest.fixture

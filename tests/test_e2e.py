@@ -3,7 +3,7 @@ import json
 import signal
 import time
 
-from conftest import browser_processes, dino, wait_for
+from conftest import browser_descendants, dino, still_running, wait_for
 
 
 def _rows(path):
@@ -13,7 +13,6 @@ def _rows(path):
 
 
 def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
-    assert not browser_processes(), "a browser from elsewhere is running"
     metrics = tmp_path / "e2e" / "metrics.jsonl"
     up = dino("up", "--actors", "1", "--run", "e2e", "--router", router_endpoint,
               "--runs-dir", str(tmp_path), "--log-interval-s", "3", "--min-size", "300")
@@ -24,6 +23,8 @@ def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
             return rows if rows and max(rows[-1]["actor_policy_versions"].values() or [0]) >= 2 else None
         rows = wait_for(done, timeout_s=150, every_s=1)
         assert rows, f"no trained weights reached the actor; metrics rows: {_rows(metrics)}"
+        browsers = browser_descendants(up.pid)
+        assert browsers, "the actor runs a Chromium"
         stopped_at = time.monotonic()
         up.send_signal(signal.SIGTERM)
         out, _ = up.communicate(timeout=30)
@@ -33,7 +34,7 @@ def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
             up.kill()
             up.communicate()
     assert up.returncode == 0, out[-3000:]
-    assert not browser_processes(), "Chromium or chromedriver left behind"
+    assert not still_running(browsers), "Chromium or chromedriver left behind"
 
     rows = _rows(metrics)
     last = rows[-1]
