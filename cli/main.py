@@ -39,7 +39,7 @@ def _stop_on_signals() -> threading.Event:
 
 def _parser() -> argparse.ArgumentParser:
     from actor.service import ActorSettings
-    from learner.settings import ALGOS, LearnerSettings
+    from learner.settings import ALGOS, DEVICES, LOSSES, LearnerSettings
     from replay.service import ReplaySettings
 
     from .up import UpSettings
@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="endpoint to listen on (env DINO_LISTEN)")
     add_settings(sub.add_parser("replay", help="run the replay service"), ReplaySettings)
     add_settings(sub.add_parser("learner", help="run the learner"), LearnerSettings,
-                 choices={"algo": ALGOS})
+                 choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3)})
     add_settings(sub.add_parser("actor", help="run one actor (a headless Chromium)"), ActorSettings,
                  choices={"transport": ("websocket", "selenium"), "n_actions": (2, 3)})
     return parser
@@ -64,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "up" and args.actors < 1:
         parser.error(f"argument --actors: expected 1 or more, got {args.actors}")
+    if args.command == "up" and args.resume and not args.run:
+        parser.error("--resume needs --run RUN_ID, the run to continue")
     _setup_logging(args.command)
     stop = _stop_on_signals()
     try:
@@ -77,9 +79,14 @@ def main(argv: list[str] | None = None) -> int:
             from replay.service import ReplaySettings, run
             run(settings_from(args, ReplaySettings), stop)
         elif args.command == "learner":
+            from learner.checkpoint import CheckpointError
             from learner.service import run
             from learner.settings import LearnerSettings
-            run(settings_from(args, LearnerSettings), stop)
+            try:
+                run(settings_from(args, LearnerSettings), stop)
+            except CheckpointError as exc:
+                print(f"dino learner: error: {exc}", file=sys.stderr)
+                return 1
         elif args.command == "actor":
             from actor.browser import BrowserMissing
             from actor.service import ActorSettings, run

@@ -37,6 +37,8 @@ class UpSettings:
     """Transitions stored before training starts (the paper's OBSERVATION)."""
     max_steps: int = 0
     """Truncate actor episodes after this many steps (0: no cap)."""
+    resume: bool = False
+    """Continue the run named by --run from its checkpoints (counters, weights, metrics)."""
     duration_s: float = 0.0
     """Stop by itself after this many seconds (0: run until Ctrl-C or SIGTERM)."""
 
@@ -96,7 +98,8 @@ def run_up(s: UpSettings, stop: threading.Event) -> int:
     procs.append(("replay", _spawn(["replay", *common, "--capacity", str(s.capacity),
                                     "--min-size", str(s.min_size)])))
     procs.append(("learner", _spawn(["learner", *common, "--algo", s.algo, "--runs-dir", s.runs_dir,
-                                     "--log-interval-s", str(s.log_interval_s)])))
+                                     "--log-interval-s", str(s.log_interval_s),
+                                     "--resume", str(s.resume)])))
     for i in range(s.actors):
         procs.append((f"actor-{i}", _spawn(["actor", *common, "--id", f"actor-{i}",
                                             "--max-steps", str(s.max_steps)])))

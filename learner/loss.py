@@ -34,11 +34,17 @@ def td_target(algo: str, rewards: torch.Tensor, terminals: torch.Tensor, gamma: 
 def batch_loss(algo: str, online: nn.Module, target: nn.Module, gamma: float,
                obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
                terminals: torch.Tensor, next_obs: torch.Tensor,
-               next_epsilons: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """MSE between Q(s, a) and the TD target; returns (loss, mean Q(s, a))."""
+               next_epsilons: torch.Tensor, loss: str = "mse") -> tuple[torch.Tensor, torch.Tensor]:
+    """MSE (or Huber) between Q(s, a) and the TD target; returns (loss, mean Q(s, a))."""
     q = online(obs).gather(1, actions.long().unsqueeze(1)).squeeze(1)
     with torch.no_grad():
         q_next_target = target(next_obs)
         q_next_online = online(next_obs) if algo == "ddqn" else None
         y = td_target(algo, rewards, terminals, gamma, q_next_target, q_next_online, next_epsilons)
-    return nn.functional.mse_loss(q, y), q.detach().mean()
+    if loss == "mse":
+        value = nn.functional.mse_loss(q, y)
+    elif loss == "huber":
+        value = nn.functional.smooth_l1_loss(q, y)
+    else:
+        raise ValueError(f"unknown loss {loss!r}")
+    return value, q.detach().mean()

@@ -11,16 +11,43 @@ from proto.messages import ActorStatus, Episode, ReplayStats
 from proto.transport import Rejections, defended
 
 
-class Monitor:
-    """Cumulative counters of the fleet: actor statuses, episodes, replay stats, liveness."""
+class _ActorCount:
+    """An actor's env steps across its restarts and the learner's."""
 
-    def __init__(self) -> None:
+    def __init__(self, carried: int = 0) -> None:
+        self.base = carried  # steps of earlier lives of this actor id
+        self.last = 0  # steps reported by its current life
+        self.resumed = carried > 0
+
+    def report(self, env_steps: int) -> None:
+        if self.resumed:
+            # First report after a learner restart: an actor that kept running reports at
+            # least what was carried over; a restarted one starts again from zero.
+            self.resumed = False
+            if env_steps >= self.base:
+                self.base = 0
+        elif env_steps < self.last:
+            self.base += self.last  # the actor restarted
+        self.last = env_steps
+
+    @property
+    def total(self) -> int:
+        return self.base + self.last
+
+
+class Monitor:
+    """Counters of the fleet: actor statuses, episodes, replay stats, liveness."""
+
+    def __init__(self, carried: dict | None = None) -> None:
+        carried = carried or {}
         self.rejections = Rejections("learner")
-        self.actor_status: dict[str, ActorStatus] = {}
+        self.counts = {a: _ActorCount(n) for a, n in carried.get("actor_env_steps", {}).items()}
+        self.policy_versions: dict[str, int] = {}
         self.alive: set[str] = set()
-        self.episodes = 0
-        self.recent_scores: deque[int] = deque(maxlen=10)
-        self.score_max = 0
+        self.episodes = carried.get("episodes", 0)
+        self.score_max = carried.get("score_max", 0)
+        self.recent_scores: deque[int] = deque(carried.get("recent_scores", []), maxlen=10)
+        self.new_episodes: list[Episode] = []  # not yet written to TensorBoard
         self.replay: ReplayStats | None = None
         self._lock = threading.Lock()
 
@@ -36,13 +63,15 @@ class Monitor:
 
     def _on_status(self, msg: ActorStatus, _where: str) -> None:
         with self._lock:
-            self.actor_status[msg.actor] = msg
+            self.counts.setdefault(msg.actor, _ActorCount()).report(msg.env_steps)
+            self.policy_versions[msg.actor] = msg.policy_version
 
     def _on_episode(self, msg: Episode, _where: str) -> None:
         with self._lock:
             self.episodes += 1
             self.recent_scores.append(msg.score)
             self.score_max = max(self.score_max, msg.score)
+            self.new_episodes.append(msg)
 
     def _on_replay(self, msg: ReplayStats, _where: str) -> None:
         with self._lock:
@@ -57,22 +86,39 @@ class Monitor:
                 self.alive.discard(actor)
 
     def env_steps(self) -> int:
-        """Environment steps of all actors that ever reported (stopped ones included)."""
+        """Environment steps of the run: every actor, stopped and restarted ones included."""
         with self._lock:
-            return sum(s.env_steps for s in self.actor_status.values())
+            return sum(c.total for c in self.counts.values())
 
-    def snapshot(self) -> dict:
+    def take_new_episodes(self) -> list[Episode]:
+        with self._lock:
+            episodes, self.new_episodes = self.new_episodes, []
+            return episodes
+
+    def carried(self) -> dict:
+        """What a checkpoint keeps so that a resumed learner counts on."""
+        with self._lock:
+            return {"actor_env_steps": {a: c.total for a, c in self.counts.items()},
+                    "episodes": self.episodes, "score_max": self.score_max,
+                    "recent_scores": list(self.recent_scores)}
+
+    def snapshot(self, weights_version: int) -> dict:
         with self._lock:
             replay = self.replay
             scores = list(self.recent_scores)
+            acting = replay.actors if replay else {}
+            lags = [weights_version - a["policy_version"] for a in acting.values()
+                    if a.get("policy_version", 0) > 0]
             return {
-                "env_steps": sum(s.env_steps for s in self.actor_status.values()),
+                "env_steps": sum(c.total for c in self.counts.values()),
                 "transitions": replay.inserted if replay else 0,
                 "replay_size": replay.size if replay else 0,
-                "replay_lost_chunks": sum(a.get("lost", 0) for a in replay.actors.values()) if replay else 0,
+                "replay_sampled": replay.sampled if replay else 0,
+                "replay_lost_chunks": sum(a.get("lost", 0) for a in acting.values()),
                 "episodes": self.episodes,
                 "score_mean10": sum(scores) / len(scores) if scores else None,
                 "score_max": self.score_max,
                 "actors_alive": len(self.alive),
-                "actor_policy_versions": {k: s.policy_version for k, s in self.actor_status.items()},
+                "actor_policy_versions": dict(self.policy_versions),
+                "policy_lag": max(lags) if lags else None,
             }

@@ -1,7 +1,6 @@
 """The learner service: pulls batches from the replay, trains, broadcasts weights."""
 from __future__ import annotations
 
-import copy
 import logging
 import queue
 import threading
@@ -16,42 +15,13 @@ from proto.messages import Batch, Progress, SampleRequest, WireError, decode, en
 from proto.network import QNetwork, to_weights
 from proto.transport import MSGPACK, open_client, reliable_publisher, status_publisher
 
-from .loss import batch_loss
+from . import checkpoint
 from .metrics import MetricsLog
 from .monitor import Monitor
 from .settings import LearnerSettings, epsilon_at
+from .trainer import Trainer
 
 log = logging.getLogger("learner")
-
-
-class Trainer:
-    """The online and target networks and one gradient step on a Batch."""
-
-    def __init__(self, settings: LearnerSettings) -> None:
-        torch.manual_seed(settings.seed)
-        self.settings = settings
-        self.online = QNetwork(settings.n_actions)
-        self.target = copy.deepcopy(self.online)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr)
-        self.updates = 0
-        self.samples = 0
-
-    def step(self, batch: Batch) -> float:
-        frames = torch.tensor(batch.frames)  # a copy: decoded arrays are read-only views
-        loss, _ = batch_loss(
-            self.settings.algo, self.online, self.target, self.settings.gamma,
-            obs=frames[:, :-1], actions=torch.tensor(batch.actions),
-            rewards=torch.tensor(batch.rewards),
-            terminals=torch.tensor(batch.terminals, dtype=torch.float32), next_obs=frames[:, 1:],
-            next_epsilons=torch.tensor(batch.next_epsilons))
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.updates += 1
-        self.samples += len(batch)
-        if self.updates % self.settings.target_sync == 0:
-            self.target.load_state_dict(self.online.state_dict())
-        return loss.item()
 
 
 class Prefetcher:
@@ -95,8 +65,8 @@ class Prefetcher:
 class WeightsBroadcaster:
     """Publishes each new version and answers requests for the latest one."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
-        self.version = 0
+    def __init__(self, session: zenoh.Session, keys: Keys, version: int) -> None:
+        self.version = version
         self._latest: bytes | None = None
         self._pub = reliable_publisher(session, keys.weights)
         self._queryable = session.declare_queryable(keys.weights_latest, self._answer)
@@ -116,11 +86,14 @@ class WeightsBroadcaster:
 def run(settings: LearnerSettings, stop: threading.Event) -> None:
     torch.set_num_threads(settings.torch_threads)
     keys = Keys(settings.run)
+    run_dir = Path(settings.runs_dir) / settings.run
+    ckpt_dir = checkpoint.checkpoint_dir(settings.runs_dir, settings.run)
     trainer = Trainer(settings)
-    monitor = Monitor()
+    restored = checkpoint.load(ckpt_dir, trainer) if settings.resume else {}
+    monitor = Monitor(restored.get("fleet"))
     with open_client(settings.router) as session:
         monitor.attach(session, keys)
-        weights = WeightsBroadcaster(session, keys)
+        weights = WeightsBroadcaster(session, keys, restored.get("weights_version", 0))
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
         prefetch = Prefetcher(session, keys, settings.batch_size, settings.prefetch, stop)
@@ -128,16 +101,24 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         token = session.liveliness().declare_token(keys.alive("learner", "0"))
 
         def counters(loss: float | None) -> dict:
-            fleet = monitor.snapshot()
+            fleet = monitor.snapshot(weights.version)
             return {**fleet, "updates": trainer.updates, "samples": trainer.samples,
                     "epsilon": epsilon_at(settings, fleet["env_steps"]), "loss": loss,
+                    "q_values": trainer.last_q_mean if trainer.updates else None,
                     "weights_version": weights.version,
                     "waiting_for_data": prefetch.waiting_for_data}
 
-        run_dir = Path(settings.runs_dir) / settings.run
-        metrics = MetricsLog(run_dir / "metrics.jsonl", time.time(), counters(None))
-        log.info("learner up: run %s, algo %s, logging to %s every %.0f s", settings.run,
-                 settings.algo, run_dir / "metrics.jsonl", settings.log_interval_s)
+        metrics = MetricsLog(run_dir, time.time(), counters(None))
+        if not settings.resume:
+            metrics.settings(settings)
+        log.info("learner %s: run %s, algo %s on %s, updates %d, weights v%d, log %s every %.0f s",
+                 "resumed" if settings.resume else "up", settings.run, settings.algo,
+                 trainer.device, trainer.updates, weights.version, metrics.path,
+                 settings.log_interval_s)
+
+        def save_checkpoint() -> None:
+            checkpoint.save(ckpt_dir, trainer, weights.version, monitor.carried())
+
         next_log = time.monotonic() + settings.log_interval_s
         next_progress = 0.0
         loss_sum, loss_n = 0.0, 0
@@ -151,6 +132,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                 loss_n += 1
                 if trainer.updates % settings.weights_every == 0:
                     weights.publish(trainer.online)
+                if trainer.updates % settings.checkpoint_every == 0:
+                    save_checkpoint()
             now = time.monotonic()
             if now >= next_progress:
                 env_steps = monitor.env_steps()
@@ -158,9 +141,12 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                                                  weights.version)))
                 next_progress = now + 1.0
             if now >= next_log:
-                metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
+                row = metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
+                metrics.episodes(monitor.take_new_episodes(), row["env_steps"])
                 loss_sum, loss_n = 0.0, 0
                 next_log = now + settings.log_interval_s
+        save_checkpoint()
         token.undeclare()
         metrics.close()
-        log.info("learner stopping after %d updates, weights v%d", trainer.updates, weights.version)
+        log.info("learner stopping after %d updates, weights v%d; checkpoint in %s",
+                 trainer.updates, weights.version, ckpt_dir)

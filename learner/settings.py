@@ -6,6 +6,8 @@ from dataclasses import dataclass
 from proto.transport import DEFAULT_ROUTER
 
 ALGOS = ("dqn", "ddqn", "esarsa")
+LOSSES = ("mse", "huber")
+DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclass
@@ -18,6 +20,8 @@ class LearnerSettings:
     """Folder under which runs/<run>/metrics.jsonl is written."""
     algo: str = "dqn"
     """Update rule: dqn (max target), ddqn (online argmax, target evaluates), esarsa (expectation under epsilon-greedy)."""
+    dueling: bool = False
+    """Dueling heads (separate state value and action advantages) on the same trunk."""
     n_actions: int = 2
     """Actions the network scores: 2 (noop, jump) or 3 (noop, jump, duck)."""
     batch_size: int = 16
@@ -26,6 +30,10 @@ class LearnerSettings:
     """Adam learning rate (the paper: 1e-4)."""
     gamma: float = 0.99
     """Discount factor (the paper: 0.99)."""
+    loss: str = "mse"
+    """TD loss: mse (the paper's) or huber (smooth L1)."""
+    max_grad_norm: float = 0.0
+    """Clip the gradient's global norm to this value (0: no clipping)."""
     target_sync: int = 1_000
     """Gradient steps between two copies of the online network into the target network."""
     epsilon_start: float = 0.1
@@ -40,6 +48,12 @@ class LearnerSettings:
     """Batches requested ahead of training, so the learner never waits on the network."""
     log_interval_s: float = 10.0
     """Seconds between two lines of the learner log (and rows of metrics.jsonl)."""
+    checkpoint_every: int = 5_000
+    """Gradient steps between two checkpoints (one is also written on SIGTERM)."""
+    resume: bool = False
+    """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer)."""
+    device: str = "auto"
+    """Where to train: auto (a GPU where present, else the CPU), cpu or cuda."""
     torch_threads: int = 1
     """CPU threads for torch (actors and browsers need the other cores)."""
     seed: int = 0
@@ -50,3 +64,11 @@ def epsilon_at(settings: LearnerSettings, env_steps: int) -> float:
     """Linear annealing from epsilon_start to epsilon_final over explore_steps env steps."""
     frac = min(1.0, env_steps / max(1, settings.explore_steps))
     return settings.epsilon_start + frac * (settings.epsilon_final - settings.epsilon_start)
+
+
+def resolve_device(name: str) -> str:
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name

@@ -1,0 +1,66 @@
+"""Checkpoints of a run: written atomically, read back by --resume.
+
+``runs/<run>/checkpoints/learner.pt`` holds everything the learner needs to go on
+(networks, optimizer, counters, weights version, what it knew of the fleet);
+``weights.msgpack`` beside it is the online network as a Weights message, the form
+any policy consumer (an actor, ``dino eval``) reads.
+"""
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import torch
+
+from proto.messages import encode
+from proto.network import to_weights
+
+from .trainer import Trainer
+
+STATE_FILE = "learner.pt"
+WEIGHTS_FILE = "weights.msgpack"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def checkpoint_dir(runs_dir: str, run: str) -> Path:
+    return Path(runs_dir) / run / "checkpoints"
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)  # readers see the old file or the new one, never half of one
+
+
+def save(directory: Path, trainer: Trainer, weights_version: int, fleet: dict) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save({"trainer": trainer.state_dict(), "arch": trainer.online.arch,
+                "weights_version": weights_version, "fleet": fleet}, buf)
+    _write_atomic(directory / STATE_FILE, buf.getvalue())
+    _write_atomic(directory / WEIGHTS_FILE, encode(to_weights(trainer.online, weights_version)))
+
+
+def load(directory: Path, trainer: Trainer) -> dict:
+    """Restore ``trainer`` from ``directory``; returns the rest of the checkpoint."""
+    path = directory / STATE_FILE
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}; start without --resume, or pass the "
+                              f"--run and --runs-dir of the run to continue")
+    try:
+        state = torch.load(path, map_location=trainer.device, weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(exc).__name__}); "
+                              f"restore it from a copy or start a new run") from None
+    if state["arch"] != trainer.online.arch:
+        raise CheckpointError(f"checkpoint {path} is for network {state['arch']}, not "
+                              f"{trainer.online.arch}; pass the same --n-actions and --dueling")
+    trainer.load_state_dict(state["trainer"])
+    return state

@@ -1,0 +1,65 @@
+"""The online and target networks, the optimizer, and one gradient step."""
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from proto.messages import Batch
+from proto.network import QNetwork
+
+from .loss import batch_loss
+from .settings import LearnerSettings, resolve_device
+
+
+class Trainer:
+    """One gradient step per batch, by the rule, loss and clipping of the settings."""
+
+    def __init__(self, settings: LearnerSettings, network: nn.Module | None = None) -> None:
+        torch.manual_seed(settings.seed)
+        self.settings = settings
+        self.device = torch.device(resolve_device(settings.device))
+        self.online = (network or QNetwork(settings.n_actions, settings.dueling)).to(self.device)
+        self.target = copy.deepcopy(self.online)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr)
+        self.updates = 0
+        self.samples = 0
+        self.last_q_mean = 0.0
+
+    def step(self, batch: Batch) -> float:
+        """A step on a replay batch (s = frames 0..3, s' = frames 1..4); returns the loss."""
+        frames = torch.tensor(batch.frames, device=self.device)  # decoded arrays are read-only
+        return self.step_tensors(
+            frames[:, :-1], torch.tensor(batch.actions, device=self.device),
+            torch.tensor(batch.rewards, device=self.device),
+            torch.tensor(batch.terminals, dtype=torch.float32, device=self.device),
+            frames[:, 1:], torch.tensor(batch.next_epsilons, device=self.device))
+
+    def step_tensors(self, obs, actions, rewards, terminals, next_obs, next_epsilons) -> float:
+        s = self.settings
+        loss, q_mean = batch_loss(s.algo, self.online, self.target, s.gamma, obs, actions,
+                                  rewards, terminals, next_obs, next_epsilons, loss=s.loss)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if s.max_grad_norm > 0:
+            nn.utils.clip_grad_norm_(self.online.parameters(), s.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        self.samples += len(actions)
+        self.last_q_mean = q_mean.item()
+        if self.updates % s.target_sync == 0:
+            self.target.load_state_dict(self.online.state_dict())
+        return loss.item()
+
+    def state_dict(self) -> dict:
+        return {"online": self.online.state_dict(), "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "updates": self.updates,
+                "samples": self.samples}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = state["updates"]
+        self.samples = state["samples"]
