@@ -1,0 +1,58 @@
+"""An actor switches to each newer version and keeps its weights on anything else."""
+import numpy as np
+import torch
+
+from actor.service import Policy
+from proto.messages import Weights, encode
+from proto.network import QNetwork, to_weights
+from proto.transport import defended
+
+
+class _Sample:
+    def __init__(self, payload: bytes) -> None:
+        self.key_expr = "dino/t/weights/broadcast"
+        self.payload = type("Z", (), {"to_bytes": lambda _self: payload})()
+
+
+def _params(net):
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_switches_to_newer_versions_only():
+    policy = Policy(2, 0.0, np.random.default_rng(0))
+    torch.manual_seed(1)
+    v2, v1 = QNetwork(2), QNetwork(2)
+    policy.offer(to_weights(v2, 2))
+    policy.offer(to_weights(v1, 1))  # older than what is pending: ignored
+    policy.refresh()
+    assert policy.version == 2
+    assert all(torch.equal(a, b) for a, b in zip(_params(policy.net), _params(v2)))
+    policy.offer(to_weights(v1, 2))  # same version again: ignored
+    policy.refresh()
+    assert all(torch.equal(a, b) for a, b in zip(_params(policy.net), _params(v2)))
+
+
+def test_rejects_other_architectures_and_corrupt_payloads():
+    policy = Policy(2, 0.0, np.random.default_rng(0))
+    before = _params(policy.net)
+    handle = defended(Weights, policy.offer, policy.rejections)
+    handle(_Sample(encode(to_weights(QNetwork(3), 5))))
+    corrupt = bytearray(encode(to_weights(QNetwork(2), 6)))
+    corrupt[-100] ^= 0x55
+    handle(_Sample(bytes(corrupt)))
+    handle(_Sample(b"\x00garbage"))
+    policy.refresh()
+    assert policy.version == 0
+    assert all(torch.equal(a, b) for a, b in zip(_params(policy.net), before))
+    counts = policy.rejections.snapshot()
+    assert counts.get("wrong_arch") == 1
+    assert sum(counts.values()) == 3
+
+
+def test_epsilon_greedy():
+    policy = Policy(2, 1.0, np.random.default_rng(0))
+    obs = np.zeros((4, 80, 80), np.uint8)
+    actions = {policy.act(obs) for _ in range(50)}
+    assert actions == {0, 1}
+    policy.epsilon = 0.0
+    assert len({policy.act(obs) for _ in range(10)}) == 1

@@ -1,0 +1,62 @@
+import pytest
+import torch
+
+from learner import checkpoint
+from learner.monitor import _ActorCount
+from learner.settings import LearnerSettings
+from learner.trainer import Trainer
+from proto.messages import Weights, decode
+
+
+def _trained(settings: LearnerSettings) -> Trainer:
+    trainer = Trainer(settings)
+    for _ in range(3):
+        obs = torch.randint(0, 256, (4, 4, 80, 80), dtype=torch.uint8)
+        trainer.step_tensors(obs, torch.tensor([0, 1, 0, 1]), torch.full((4,), 0.1),
+                             torch.zeros(4), obs, torch.full((4,), 0.05))
+    return trainer
+
+
+def test_round_trip_restores_everything(tmp_path):
+    settings = LearnerSettings(device="cpu", seed=1)
+    trainer = _trained(settings)
+    checkpoint.save(tmp_path, trainer, weights_version=9, fleet={"episodes": 4})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["learner.pt", "weights.msgpack"]
+
+    fresh = Trainer(LearnerSettings(device="cpu", seed=2))
+    rest = checkpoint.load(tmp_path, fresh)
+    assert rest["weights_version"] == 9 and rest["fleet"] == {"episodes": 4}
+    assert fresh.updates == 3 and fresh.samples == 12
+    for a, b in zip(trainer.online.parameters(), fresh.online.parameters()):
+        assert torch.equal(a, b)
+    for a, b in zip(trainer.target.parameters(), fresh.target.parameters()):
+        assert torch.equal(a, b)
+    assert fresh.optimizer.state_dict()["state"].keys() == trainer.optimizer.state_dict()["state"].keys()
+    weights = decode((tmp_path / "weights.msgpack").read_bytes(), Weights)
+    assert weights.version == 9 and weights.arch == trainer.online.arch
+
+
+def test_missing_corrupt_and_foreign_checkpoints(tmp_path):
+    trainer = Trainer(LearnerSettings(device="cpu"))
+    with pytest.raises(checkpoint.CheckpointError, match="without --resume"):
+        checkpoint.load(tmp_path, trainer)
+    checkpoint.save(tmp_path, trainer, 1, {})
+    (tmp_path / "learner.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(checkpoint.CheckpointError, match="unreadable"):
+        checkpoint.load(tmp_path, trainer)
+    checkpoint.save(tmp_path, Trainer(LearnerSettings(device="cpu", dueling=True)), 1, {})
+    with pytest.raises(checkpoint.CheckpointError, match="--dueling"):
+        checkpoint.load(tmp_path, trainer)
+
+
+def test_actor_counts_survive_restarts():
+    count = _ActorCount()
+    for steps in (10, 50, 5, 20):  # the actor restarted after 50
+        count.report(steps)
+    assert count.total == 70
+    kept_running = _ActorCount(carried=70)
+    kept_running.report(75)
+    assert kept_running.total == 75
+    restarted = _ActorCount(carried=70)
+    restarted.report(3)
+    assert restarted.total == 73

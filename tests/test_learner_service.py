@@ -1,0 +1,74 @@
+"""The learner as a service on real Zenoh: weights on the wire, checkpoints, --resume."""
+import json
+import signal
+
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from conftest import dino, wait_for
+from proto.keys import Keys
+from proto.messages import Weights, decode
+from proto.transport import open_client
+from synthetic import SyntheticActor
+
+
+def _rows(path):
+    return [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+
+
+def _stop(proc, timeout=20):
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, out[-2000:]
+    return out
+
+
+def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
+    run = "svc"
+    common = ["--router", router_endpoint, "--run", run]
+    learner_args = ["learner", *common, "--runs-dir", str(tmp_path), "--log-interval-s", "1",
+                    "--weights-every", "10", "--checkpoint-every", "40"]
+    metrics = tmp_path / run / "metrics.jsonl"
+    router = dino("router", "--listen", router_endpoint)
+    replay = dino("replay", *common, "--min-size", "100")
+    learner = dino(*learner_args)
+    try:
+        with SyntheticActor(router_endpoint, run) as actor:
+            assert wait_for(lambda: any(r["updates"] >= 60 for r in _rows(metrics)), 90), \
+                _rows(metrics)
+            # A newcomer gets the current weights at once, by query.
+            with open_client(router_endpoint) as s:
+                replies = [r.ok for r in s.get(Keys(run).weights_latest, timeout=5) if r.ok]
+            latest = decode(replies[0].payload.to_bytes(), Weights)
+            assert latest.version >= 2 and latest.arch.startswith("nature-cnn")
+            _stop(learner)
+            first = _rows(metrics)
+            assert (tmp_path / run / "checkpoints" / "learner.pt").is_file()
+
+            learner = dino(*learner_args, "--resume")
+            assert wait_for(lambda: len(_rows(metrics)) > len(first) + 2, 60)
+            _stop(learner)
+            rows = _rows(metrics)
+            actor_steps = actor.env_steps
+    finally:
+        for proc in (learner, replay, router):
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+
+    assert rows[: len(first)] == first, "metrics.jsonl is appended, not overwritten"
+    before, after = first[-1], rows[len(first):]
+    assert after[0]["updates"] >= before["updates"], "update counter goes on"
+    assert after[0]["weights_version"] > before["weights_version"], "versions keep increasing"
+    assert after[-1]["updates"] > before["updates"]
+    assert before["env_steps"] <= after[0]["env_steps"] <= actor_steps, "env steps not double-counted"
+    assert after[0]["episodes"] >= before["episodes"]
+    assert all(r["policy_lag"] is None or r["policy_lag"] >= 0 for r in rows)
+
+    events = EventAccumulator(str(tmp_path / run))
+    events.Reload()
+    scalars = set(events.Tags()["scalars"])
+    for tag in ("charts/episodic_return", "charts/episode_length", "charts/SPS", "charts/epsilon",
+                "losses/td_loss", "losses/q_values", "replay/size", "replay/samples_per_insert",
+                "weights/policy_lag"):
+        assert tag in scalars, tag
+    assert "settings" in "".join(events.Tags()["tensors"]), "settings recorded as text"
