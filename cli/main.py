@@ -13,7 +13,7 @@ from proto.transport import DEFAULT_ROUTER, RouterUnreachable
 
 from .settings import add_settings, settings_from
 
-SERVICES = ("router", "replay", "learner", "actor")
+BENCHES = ("learner",)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -56,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
                  choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3)})
     add_settings(sub.add_parser("actor", help="run one actor (a headless Chromium)"), ActorSettings,
                  choices={"transport": ("websocket", "selenium"), "n_actions": (2, 3)})
+    bench = sub.add_parser("bench", help="run a benchmark; it prints a final JSON line")
+    bench.add_argument("name", choices=BENCHES, help="what to measure")
+    bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own flags")
     return parser
 
 
@@ -66,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"argument --actors: expected 1 or more, got {args.actors}")
     if args.command == "up" and args.resume and not args.run:
         parser.error("--resume needs --run RUN_ID, the run to continue")
+    if args.command == "bench":
+        import importlib
+        return importlib.import_module(f"bench.{args.name}").main(args.args)
     _setup_logging(args.command)
     stop = _stop_on_signals()
     try:

@@ -1,0 +1,78 @@
+"""What the benchmarks share: local services as processes, a filler, medians, the JSON line."""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from proto.keys import Keys
+from proto.messages import TransitionChunk, encode
+from proto.transport import open_client, reliable_publisher
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def spawn(*args: str, quiet: bool = True) -> subprocess.Popen:
+    out = subprocess.DEVNULL if quiet else None
+    return subprocess.Popen([sys.executable, "-m", "cli", *args], stdout=out, stderr=out,
+                            start_new_session=True)
+
+
+def stop(*procs: subprocess.Popen) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def random_chunks(actor: str, n_chunks: int, steps: int = 32, episode: int = 50, seed: int = 0):
+    """Chunks of random frames in episodes of ``episode`` steps, as an actor sends them."""
+    rng = np.random.default_rng(seed)
+    for seq in range(n_chunks):
+        pos = (seq * steps + np.arange(steps)) % episode
+        yield TransitionChunk(
+            actor, seq, 1, rng.integers(0, 256, (steps, 80, 80), dtype=np.uint8),
+            (pos == 0).astype(np.uint8), rng.integers(0, 2, steps).astype(np.uint8),
+            np.full(steps, 0.1, np.float32), (pos == episode - 1).astype(np.uint8),
+            np.full(steps, 0.1, np.float32))
+
+
+def fill_replay(router: str, run: str, transitions: int, actor: str = "bench-0") -> None:
+    with open_client(router) as session:
+        pub = reliable_publisher(session, Keys(run).transitions(actor))
+        deadline = time.monotonic() + 10
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.05)  # the first puts before a subscriber matches are lost
+        for chunk in random_chunks(actor, transitions // 32 + 1):
+            pub.put(encode(chunk))
+        time.sleep(0.5)
+
+
+def median(values: list[float]) -> float:
+    return round(statistics.median(values), 2)
+
+
+def machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}"
+
+
+def emit(figures: dict) -> None:
+    """The final JSON line of a benchmark."""
+    print(json.dumps({"date": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": machine(), **figures}))

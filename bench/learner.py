@@ -1,0 +1,94 @@
+"""``dino bench learner``: the learner service fed by the replay over Zenoh, against a plain
+in-process loop on the same network, batch and machine, measured in the same run.
+
+Plain loop: sample a batch from a FrameRing in this process and take a gradient step.
+Service: ``dino learner`` pulling prefetched batches from ``dino replay`` through a Zenoh
+router; its updates/s come from its own metrics.jsonl (counters over a stated window).
+Rounds alternate plain and service; medians are reported.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from learner.settings import LearnerSettings
+from learner.trainer import Trainer
+from replay.storage import FrameRing
+
+from .common import emit, fill_replay, free_endpoint, median, random_chunks, spawn, stop
+
+
+def plain_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> float:
+    torch.set_num_threads(threads)
+    ring = FrameRing(transitions + 1000)
+    for c in random_chunks("plain", transitions // 32 + 1):
+        ring.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    trainer = Trainer(LearnerSettings(batch_size=batch, device="cpu", torch_threads=threads))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        trainer.step(ring.sample(batch, rng))  # warm-up
+    start, n = time.perf_counter(), 0
+    while time.perf_counter() - start < seconds:
+        trainer.step(ring.sample(batch, rng))
+        n += 1
+    return n / (time.perf_counter() - start)
+
+
+def service_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> float:
+    router = free_endpoint()
+    run = f"bench-learner-{int(time.time())}"
+    with tempfile.TemporaryDirectory() as runs:
+        common = ["--router", router, "--run", run]
+        procs = [spawn("router", "--listen", router),
+                 spawn("replay", *common, "--min-size", str(transitions // 2))]
+        try:
+            fill_replay(router, run, transitions)
+            procs.append(spawn("learner", *common, "--runs-dir", runs, "--batch-size", str(batch),
+                               "--torch-threads", str(threads), "--log-interval-s", str(seconds / 3),
+                               "--checkpoint-every", "1000000000"))
+            metrics = Path(runs) / run / "metrics.jsonl"
+            deadline = time.monotonic() + seconds * 3 + 60
+            rates: list[float] = []
+            while time.monotonic() < deadline:
+                time.sleep(0.5)
+                rows = [json.loads(x) for x in metrics.read_text().splitlines()] if metrics.exists() else []
+                # Skip windows before training started; then take three full windows.
+                rates = [r["updates_per_s"] for r in rows if r["updates"] > 0][1:]
+                if len(rates) >= 3:
+                    break
+        finally:
+            stop(*reversed(procs))
+    return median(rates[:3]) if rates else 0.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dino bench learner", description=__doc__)
+    parser.add_argument("--rounds", type=int, default=3, help="plain/service pairs (default 3)")
+    parser.add_argument("--seconds", type=float, default=15.0, help="measured seconds per run")
+    parser.add_argument("--transitions", type=int, default=5000, help="transitions in the replay")
+    parser.add_argument("--batch", type=int, default=16, help="batch size (the paper: 16)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads in both loops")
+    a = parser.parse_args(argv)
+    plain, service = [], []
+    for i in range(a.rounds):
+        plain.append(plain_updates_per_s(a.seconds, a.transitions, a.batch, a.threads))
+        service.append(service_updates_per_s(a.seconds, a.transitions, a.batch, a.threads))
+        print(f"round {i + 1}: plain {plain[-1]:.1f} updates/s, service {service[-1]:.1f} updates/s",
+              flush=True)
+    ratios = [s / p for s, p in zip(service, plain) if p > 0]
+    emit({"bench": "learner", "batch": a.batch, "threads": a.threads,
+          "plain_updates_per_s": median(plain), "service_updates_per_s": median(service),
+          "service_samples_per_s": round(median(service) * a.batch, 1),
+          "ratio_median": round(float(np.median(ratios)), 3) if ratios else None,
+          "rounds": {"plain": [round(x, 2) for x in plain], "service": service}})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
