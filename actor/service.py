@@ -14,8 +14,8 @@ import torch
 import zenoh
 
 from proto.keys import Keys
-from proto.messages import (ActorStatus, Episode, FRAME_H, FRAME_W, Progress, TransitionChunk,
-                            WireError, Weights, decode, encode)
+from proto.messages import (FRAME_H, FRAME_W, ActorStatus, Credit, CreditRequest, Episode,
+                            Progress, TransitionChunk, WireError, Weights, decode, encode)
 from proto.network import QNetwork, WeightsMismatch, load_weights
 from proto.transport import (DEFAULT_ROUTER, Rejections, defended, open_client,
                              reliable_publisher, status_publisher)
@@ -119,6 +119,34 @@ class Policy:
             return int(self.net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
 
 
+class InsertCredit:
+    """Asks the replay's rate limiter before each chunk: back-pressure, never dropped data."""
+
+    RETRY_S = 0.01
+
+    def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str) -> None:
+        self._querier = session.declare_querier(keys.credit, timeout=2.0)
+        self._actor = actor_id
+        self.waited_s = 0.0
+
+    def wait(self, steps: int, stop: threading.Event) -> None:
+        request = encode(CreditRequest(self._actor, steps))
+        start = time.monotonic()
+        while not stop.is_set():
+            granted = None
+            for reply in self._querier.get(payload=request):
+                if reply.ok is not None:
+                    try:
+                        granted = decode(reply.ok.payload.to_bytes(), Credit).granted
+                    except WireError:
+                        pass
+            if granted:
+                break
+            # Refused, or no replay to ask: hold the chunk (and the game) and ask again.
+            stop.wait(self.RETRY_S if granted is False else 0.5)
+        self.waited_s += time.monotonic() - start
+
+
 def _fetch_latest(session: zenoh.Session, keys: Keys, policy: Policy) -> None:
     for reply in session.get(keys.weights_latest, timeout=3.0):
         if reply.ok is not None:
@@ -149,6 +177,7 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
     session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
     chunks = reliable_publisher(session, keys.transitions(actor_id))
+    credit = InsertCredit(session, keys, actor_id)
     episodes_pub = reliable_publisher(session, keys.episodes(actor_id))
     status_pub = status_publisher(session, keys.actor_status(actor_id))
     token = session.liveliness().declare_token(keys.alive("actor", actor_id))
@@ -163,6 +192,7 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     def flush() -> None:
         nonlocal seq
         if chunk.n:
+            credit.wait(chunk.n, stop)
             chunks.put(encode(chunk.take(actor_id, seq, policy.version)))
             seq += 1
 
@@ -194,4 +224,5 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     flush()
     status_pub.put(encode(ActorStatus(actor_id, env_steps, episodes, policy.version, policy.epsilon)))
     token.undeclare()
-    log.info("actor %s stopping after %d steps, %d episodes", actor_id, env_steps, episodes)
+    log.info("actor %s stopping after %d steps, %d episodes, %.1f s waiting for the replay",
+             actor_id, env_steps, episodes, credit.waited_s)

@@ -82,8 +82,12 @@ def main(argv: list[str] | None = None) -> int:
             from proto.transport import run_router
             run_router(args.listen, stop)
         elif args.command == "replay":
-            from replay.service import ReplaySettings, run
-            run(settings_from(args, ReplaySettings), stop)
+            from replay.service import ReplaySettings, SnapshotError, run
+            try:
+                run(settings_from(args, ReplaySettings), stop)
+            except SnapshotError as exc:
+                print(f"dino replay: error: {exc}", file=sys.stderr)
+                return 1
         elif args.command == "learner":
             from learner.checkpoint import CheckpointError
             from learner.service import run

@@ -35,6 +35,8 @@ class UpSettings:
     """Transitions kept by the replay."""
     min_size: int = 1_000
     """Transitions stored before training starts (the paper's OBSERVATION)."""
+    samples_per_insert: float = 2.0
+    """Transitions sampled per transition inserted, held by back-pressure (0: off; the paper: 16)."""
     max_steps: int = 0
     """Truncate actor episodes after this many steps (0: no cap)."""
     resume: bool = False
@@ -96,7 +98,9 @@ def run_up(s: UpSettings, stop: threading.Event) -> int:
     common = ["--router", s.router, "--run", run]
     procs = [("router", _spawn(["router", "--listen", s.router]))]
     procs.append(("replay", _spawn(["replay", *common, "--capacity", str(s.capacity),
-                                    "--min-size", str(s.min_size)])))
+                                    "--min-size", str(s.min_size), "--runs-dir", s.runs_dir,
+                                    "--samples-per-insert", str(s.samples_per_insert),
+                                    "--resume", str(s.resume)])))
     procs.append(("learner", _spawn(["learner", *common, "--algo", s.algo, "--runs-dir", s.runs_dir,
                                      "--log-interval-s", str(s.log_interval_s),
                                      "--resume", str(s.resume)])))

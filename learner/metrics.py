@@ -62,7 +62,8 @@ class MetricsLog:
             row["replay_size"], row["updates_per_s"], row["updates"], row["samples_per_s"],
             _fmt(row["samples_per_insert"], 2), row["episodes"], _fmt(row["score_mean10"]),
             row["score_max"], row["epsilon"], _fmt(row["loss"], 5), row["weights_version"],
-            _fmt(row["policy_lag"], 0), row["actors_alive"])
+            _fmt(row["policy_lag"], 0), row["actors_alive"], row["replay_lost_chunks"],
+            row["replay_duplicated_chunks"], row["replay_late_chunks"])
         return row
 
     def _scalars(self, row: dict) -> None:

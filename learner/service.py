@@ -11,7 +11,8 @@ import torch
 import zenoh
 
 from proto.keys import Keys
-from proto.messages import Batch, Progress, SampleRequest, WireError, decode, encode
+from proto.messages import (Batch, PriorityUpdate, Progress, SampleRequest, WireError, decode,
+                            encode)
 from proto.network import QNetwork, to_weights
 from proto.transport import MSGPACK, open_client, reliable_publisher, status_publisher
 
@@ -27,12 +28,15 @@ log = logging.getLogger("learner")
 class Prefetcher:
     """Keeps up to ``depth`` batches requested ahead, on its own thread."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, batch_size: int, depth: int,
+    RATE_LIMITED_WAIT_S = 0.005
+
+    def __init__(self, session: zenoh.Session, keys: Keys, settings: LearnerSettings,
                  stop: threading.Event) -> None:
-        self.batches: queue.Queue[Batch] = queue.Queue(maxsize=depth)
+        self.batches: queue.Queue[Batch] = queue.Queue(maxsize=settings.prefetch)
         self.waiting_for_data = True
+        self.rate_limited = 0  # requests the replay's rate limiter told to wait
         self._querier = session.declare_querier(keys.sample, timeout=5.0)
-        self._request = encode(SampleRequest(batch_size))
+        self._request = encode(SampleRequest(settings.batch_size, settings.n_step))
         self._stop = stop
         self.thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
 
@@ -49,6 +53,10 @@ class Prefetcher:
     def _run(self) -> None:
         while not self._stop.is_set():
             batch = self._fetch()
+            if batch is not None and batch.status == "rate_limited":
+                self.rate_limited += 1
+                self._stop.wait(self.RATE_LIMITED_WAIT_S)  # the actors are behind: let them insert
+                continue
             if batch is None or len(batch) == 0:
                 self.waiting_for_data = True
                 self._stop.wait(0.2)  # no replay yet, or fewer transitions than its min size
@@ -96,7 +104,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         weights = WeightsBroadcaster(session, keys, restored.get("weights_version", 0))
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
-        prefetch = Prefetcher(session, keys, settings.batch_size, settings.prefetch, stop)
+        prefetch = Prefetcher(session, keys, settings, stop)
+        priorities_pub = reliable_publisher(session, keys.priorities)
         prefetch.thread.start()
         token = session.liveliness().declare_token(keys.alive("learner", "0"))
 
@@ -106,7 +115,9 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                     "epsilon": epsilon_at(settings, fleet["env_steps"]), "loss": loss,
                     "q_values": trainer.last_q_mean if trainer.updates else None,
                     "weights_version": weights.version,
-                    "waiting_for_data": prefetch.waiting_for_data}
+                    "waiting_for_data": prefetch.waiting_for_data,
+                    "learner_rate_limited": prefetch.rate_limited,
+                    "rejected": monitor.rejections.snapshot()}
 
         metrics = MetricsLog(run_dir, time.time(), counters(None))
         if not settings.resume:
@@ -130,6 +141,9 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
             if batch is not None:
                 loss_sum += trainer.step(batch)
                 loss_n += 1
+                if batch.prioritized:
+                    td = trainer.last_td.cpu().numpy()
+                    priorities_pub.put(encode(PriorityUpdate(batch.ids, td + settings.priority_eps)))
                 if trainer.updates % settings.weights_every == 0:
                     weights.publish(trainer.online)
                 if trainer.updates % settings.checkpoint_every == 0:

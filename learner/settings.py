@@ -30,6 +30,12 @@ class LearnerSettings:
     """Adam learning rate (the paper: 1e-4)."""
     gamma: float = 0.99
     """Discount factor (the paper: 0.99)."""
+    n_step: int = 1
+    """Steps per return: 1 is the paper's one-step target; n sums n rewards before bootstrapping."""
+    beta: float = 0.4
+    """Importance-sampling exponent for batches from a prioritized replay (1: full correction)."""
+    priority_eps: float = 1e-3
+    """Added to |TD error| so that no transition's priority becomes zero."""
     loss: str = "mse"
     """TD loss: mse (the paper's) or huber (smooth L1)."""
     max_grad_norm: float = 0.0

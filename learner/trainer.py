@@ -6,7 +6,7 @@ import copy
 import torch
 from torch import nn
 
-from proto.messages import Batch
+from proto.messages import STACK, Batch
 from proto.network import QNetwork
 
 from .loss import batch_loss
@@ -26,20 +26,38 @@ class Trainer:
         self.updates = 0
         self.samples = 0
         self.last_q_mean = 0.0
+        self.last_td = torch.zeros(0)
 
     def step(self, batch: Batch) -> float:
-        """A step on a replay batch (s = frames 0..3, s' = frames 1..4); returns the loss."""
-        frames = torch.tensor(batch.frames, device=self.device)  # decoded arrays are read-only
-        return self.step_tensors(
-            frames[:, :-1], torch.tensor(batch.actions, device=self.device),
-            torch.tensor(batch.rewards, device=self.device),
-            torch.tensor(batch.terminals, dtype=torch.float32, device=self.device),
-            frames[:, 1:], torch.tensor(batch.next_epsilons, device=self.device))
+        """A step on a replay batch; returns the loss, and keeps ``last_td`` for priorities.
 
-    def step_tensors(self, obs, actions, rewards, terminals, next_obs, next_epsilons) -> float:
+        n-step batches: R = sum_k gamma^k r_k over the ``steps`` taken, bootstrapped with
+        gamma^steps from s', which starts ``steps`` frames after s.
+        """
+        dev, s = self.device, self.settings
+        frames = torch.tensor(batch.frames, device=dev)  # decoded arrays are read-only
+        steps = torch.tensor(batch.steps, device=dev).long()
+        offsets = steps.view(-1, 1) + torch.arange(STACK, device=dev)
+        next_obs = frames[torch.arange(len(batch), device=dev).unsqueeze(1), offsets]
+        powers = s.gamma ** torch.arange(batch.n_step, device=dev, dtype=torch.float32)
+        rewards = (torch.tensor(batch.rewards, device=dev) * powers).sum(dim=1)
+        weights = None
+        if batch.prioritized:
+            # Importance sampling: w = (N P(i)) ** -beta, normalised by the largest.
+            w = (batch.size * torch.tensor(batch.probs, device=dev)) ** -s.beta
+            weights = w / w.max()
+        return self.step_tensors(
+            frames[:, :STACK], torch.tensor(batch.actions, device=dev), rewards,
+            torch.tensor(batch.terminals, dtype=torch.float32, device=dev), next_obs,
+            torch.tensor(batch.next_epsilons, device=dev), discounts=s.gamma ** steps.float(),
+            weights=weights)
+
+    def step_tensors(self, obs, actions, rewards, terminals, next_obs, next_epsilons,
+                     discounts=None, weights=None) -> float:
         s = self.settings
-        loss, q_mean = batch_loss(s.algo, self.online, self.target, s.gamma, obs, actions,
-                                  rewards, terminals, next_obs, next_epsilons, loss=s.loss)
+        loss, q_mean, self.last_td = batch_loss(
+            s.algo, self.online, self.target, s.gamma if discounts is None else discounts, obs,
+            actions, rewards, terminals, next_obs, next_epsilons, loss=s.loss, weights=weights)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if s.max_grad_norm > 0:

@@ -54,6 +54,15 @@ class Keys:
         return f"{self.prefix}/replay/sample"
 
     @property
+    def priorities(self) -> str:
+        return f"{self.prefix}/replay/priorities"
+
+    # actor <-> replay: the rate limiter's credit
+    @property
+    def credit(self) -> str:
+        return f"{self.prefix}/replay/credit"
+
+    @property
     def replay_stats(self) -> str:
         return f"{self.prefix}/replay/stats"
 

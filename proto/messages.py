@@ -21,6 +21,7 @@ STACK = 4
 
 MAX_CHUNK_STEPS = 1024
 MAX_BATCH = 4096
+MAX_N_STEP = 16
 MAX_ID_LEN = 64
 
 
@@ -191,73 +192,176 @@ class Progress:
 
 @dataclass
 class SampleRequest:
-    """The learner asks the replay for a batch of ``batch`` transitions."""
+    """The learner asks the replay for ``batch`` transitions of ``n_step`` steps each."""
 
     TYPE: ClassVar[str] = "sample_request"
     VERSION: ClassVar[int] = 1
     MAX_BYTES: ClassVar[int] = 256
 
     batch: int
+    n_step: int = 1
 
     def fields(self) -> dict:
-        return {"batch": self.batch}
+        return {"batch": self.batch, "n_step": self.n_step}
 
     @classmethod
     def from_fields(cls, d: dict) -> "SampleRequest":
         batch = _int(d.get("batch"), "batch", 1)
-        if batch > MAX_BATCH:
-            raise WireError("too_large", f"batch {batch}")
-        return cls(batch)
+        n_step = _int(d.get("n_step"), "n_step", 1)
+        if batch > MAX_BATCH or n_step > MAX_N_STEP:
+            raise WireError("too_large", f"batch {batch}, n_step {n_step}")
+        return cls(batch, n_step)
+
+
+BATCH_STATUSES = ("ok", "min_size", "rate_limited")
 
 
 @dataclass
 class Batch:
-    """Sampled transitions. ``frames[i, :STACK]`` is s, ``frames[i, 1:]`` is s'.
+    """Sampled transitions of up to ``n_step`` steps each.
 
-    ``next_epsilons`` is the epsilon the actor used in s' (for Expected SARSA) and
-    ``next_actions`` the action it took there (255 where s' ended the episode).
-    An empty batch (n = 0) means the replay holds too little data yet.
+    ``frames[i]`` holds STACK + n_step frames of one episode: s is ``frames[i, :STACK]``
+    and s' is ``frames[i, steps[i]:steps[i] + STACK]`` (frames after an episode's end
+    repeat its last frame). ``rewards[i, k]`` is the k-th reward (0 past ``steps[i]``);
+    ``terminals[i]`` says the episode ended within those steps. ``next_actions`` and
+    ``next_epsilons`` are the action the actor took in s' and the epsilon it used there
+    (255 and the last known epsilon where unknown). ``ids`` name the transitions for
+    priority updates; ``probs`` are their sampling probabilities and ``size`` the number
+    of transitions they were drawn from. An empty batch carries the reason in ``status``.
     """
 
     TYPE: ClassVar[str] = "batch"
     VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = MAX_BATCH * ((STACK + 1) * FRAME_BYTES + 32) + 4096
+    MAX_BYTES: ClassVar[int] = MAX_BATCH * ((STACK + MAX_N_STEP) * FRAME_BYTES + 128) + 4096
 
-    frames: np.ndarray  # (n, STACK + 1, 80, 80) uint8
+    frames: np.ndarray  # (n, STACK + n_step, 80, 80) uint8
     actions: np.ndarray  # (n,) uint8
-    rewards: np.ndarray  # (n,) float32
+    rewards: np.ndarray  # (n, n_step) float32
+    steps: np.ndarray  # (n,) uint8, 1..n_step
     terminals: np.ndarray  # (n,) uint8
     next_actions: np.ndarray  # (n,) uint8
     next_epsilons: np.ndarray  # (n,) float32
+    ids: np.ndarray  # (n,) int64
+    probs: np.ndarray  # (n,) float32
+    size: int = 0
+    prioritized: bool = False
+    status: str = "ok"
 
     def __len__(self) -> int:
         return len(self.actions)
 
+    @property
+    def n_step(self) -> int:
+        return self.rewards.shape[1]
+
     def fields(self) -> dict:
+        def raw(a, dtype):
+            return np.ascontiguousarray(a, dtype).tobytes()
         return {
-            "n": len(self),
-            "frames": np.ascontiguousarray(self.frames, np.uint8).tobytes(),
-            "actions": np.ascontiguousarray(self.actions, np.uint8).tobytes(),
-            "rewards": np.ascontiguousarray(self.rewards, np.float32).tobytes(),
-            "terminals": np.ascontiguousarray(self.terminals, np.uint8).tobytes(),
-            "next_actions": np.ascontiguousarray(self.next_actions, np.uint8).tobytes(),
-            "next_epsilons": np.ascontiguousarray(self.next_epsilons, np.float32).tobytes(),
+            "n": len(self), "n_step": self.n_step, "size": self.size,
+            "prioritized": self.prioritized, "status": self.status,
+            "frames": raw(self.frames, np.uint8), "actions": raw(self.actions, np.uint8),
+            "rewards": raw(self.rewards, "<f4"), "steps": raw(self.steps, np.uint8),
+            "terminals": raw(self.terminals, np.uint8),
+            "next_actions": raw(self.next_actions, np.uint8),
+            "next_epsilons": raw(self.next_epsilons, "<f4"), "ids": raw(self.ids, "<i8"),
+            "probs": raw(self.probs, "<f4"),
         }
 
     @classmethod
     def from_fields(cls, d: dict) -> "Batch":
         n = _int(d.get("n"), "n")
-        if n > MAX_BATCH:
-            raise WireError("too_large", f"batch {n}")
-        per = (STACK + 1) * FRAME_BYTES
+        k = _int(d.get("n_step"), "n_step", 1)
+        if n > MAX_BATCH or k > MAX_N_STEP:
+            raise WireError("too_large", f"batch {n}, n_step {k}")
+        status, prioritized = d.get("status"), d.get("prioritized")
+        if status not in BATCH_STATUSES or not isinstance(prioritized, bool):
+            raise WireError("bad_field_type", "status/prioritized")
+        steps = _array(d.get("steps"), "u1", n, "steps")
+        if n and (steps.min() < 1 or steps.max() > k):
+            raise WireError("bad_field_value", "steps")
+        per = (STACK + k) * FRAME_BYTES
         return cls(
-            frames=_array(d.get("frames"), "u1", n * per, "frames").reshape(n, STACK + 1, FRAME_H, FRAME_W),
+            frames=_array(d.get("frames"), "u1", n * per, "frames").reshape(n, STACK + k, FRAME_H, FRAME_W),
             actions=_array(d.get("actions"), "u1", n, "actions"),
-            rewards=_array(d.get("rewards"), "<f4", n, "rewards"),
+            rewards=_array(d.get("rewards"), "<f4", n * k, "rewards").reshape(n, k),
+            steps=steps,
             terminals=_array(d.get("terminals"), "u1", n, "terminals"),
             next_actions=_array(d.get("next_actions"), "u1", n, "next_actions"),
             next_epsilons=_array(d.get("next_epsilons"), "<f4", n, "next_epsilons"),
+            ids=_array(d.get("ids"), "<i8", n, "ids"),
+            probs=_array(d.get("probs"), "<f4", n, "probs"),
+            size=_int(d.get("size"), "size"), prioritized=prioritized, status=status,
         )
+
+
+@dataclass
+class PriorityUpdate:
+    """New priorities (e.g. |TD error|) for sampled transitions, by their batch ``ids``."""
+
+    TYPE: ClassVar[str] = "priorities"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = MAX_BATCH * 12 + 256
+
+    ids: np.ndarray  # (n,) int64
+    priorities: np.ndarray  # (n,) float32, >= 0
+
+    def fields(self) -> dict:
+        return {"n": len(self.ids), "ids": np.ascontiguousarray(self.ids, "<i8").tobytes(),
+                "priorities": np.ascontiguousarray(self.priorities, "<f4").tobytes()}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "PriorityUpdate":
+        n = _int(d.get("n"), "n", 1)
+        if n > MAX_BATCH:
+            raise WireError("too_large", f"{n} priorities")
+        priorities = _array(d.get("priorities"), "<f4", n, "priorities")
+        if not np.all(np.isfinite(priorities)) or priorities.min() < 0:
+            raise WireError("bad_field_value", "priorities")
+        return cls(_array(d.get("ids"), "<i8", n, "ids"), priorities)
+
+
+@dataclass
+class CreditRequest:
+    """An actor asks the replay's rate limiter whether it may insert ``steps`` more."""
+
+    TYPE: ClassVar[str] = "credit_request"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 256
+
+    actor: str
+    steps: int
+
+    def fields(self) -> dict:
+        return {"actor": self.actor, "steps": self.steps}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "CreditRequest":
+        steps = _int(d.get("steps"), "steps", 1)
+        if steps > MAX_CHUNK_STEPS:
+            raise WireError("too_large", f"{steps} steps")
+        return cls(_ident(d.get("actor"), "actor"), steps)
+
+
+@dataclass
+class Credit:
+    """The rate limiter's answer: insert now, or wait and ask again."""
+
+    TYPE: ClassVar[str] = "credit"
+    VERSION: ClassVar[int] = 1
+    MAX_BYTES: ClassVar[int] = 256
+
+    granted: bool
+
+    def fields(self) -> dict:
+        return {"granted": self.granted}
+
+    @classmethod
+    def from_fields(cls, d: dict) -> "Credit":
+        granted = d.get("granted")
+        if not isinstance(granted, bool):
+            raise WireError("bad_field_type", "granted")
+        return cls(granted)
 
 
 @dataclass
@@ -273,19 +377,24 @@ class ReplayStats:
     inserted: int  # transitions accepted since start
     sampled: int  # transitions handed out in batches since start
     rejected: dict = field(default_factory=dict)  # reason -> count
-    actors: dict = field(default_factory=dict)  # actor id -> {"chunks", "lost", "policy_version"}
+    actors: dict = field(default_factory=dict)  # actor id -> {"chunks", "lost", ...: int}
+    rate_limited: dict = field(default_factory=dict)  # "sample" / "insert" -> requests told to wait
 
     def fields(self) -> dict:
         return {"size": self.size, "capacity": self.capacity, "inserted": self.inserted,
-                "sampled": self.sampled, "rejected": self.rejected, "actors": self.actors}
+                "sampled": self.sampled, "rejected": self.rejected, "actors": self.actors,
+                "rate_limited": self.rate_limited}
 
     @classmethod
     def from_fields(cls, d: dict) -> "ReplayStats":
-        rejected, actors = d.get("rejected"), d.get("actors")
-        if not isinstance(rejected, dict) or not isinstance(actors, dict):
-            raise WireError("bad_field_type", "rejected/actors")
-        if not all(isinstance(k, str) and isinstance(v, int) for k, v in rejected.items()):
-            raise WireError("bad_field_type", "rejected")
+        rejected, actors, limited = d.get("rejected"), d.get("actors"), d.get("rate_limited")
+        for name, counts in (("rejected", rejected), ("rate_limited", limited)):
+            if not isinstance(counts, dict) or not all(
+                    isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool)
+                    for k, v in counts.items()):
+                raise WireError("bad_field_type", name)
+        if not isinstance(actors, dict):
+            raise WireError("bad_field_type", "actors")
         for k, v in actors.items():
             if not isinstance(k, str) or not isinstance(v, dict) or not all(
                     isinstance(x, str) and isinstance(y, int) and not isinstance(y, bool)
@@ -293,7 +402,7 @@ class ReplayStats:
                 raise WireError("bad_field_type", "actors")
         return cls(_int(d.get("size"), "size"), _int(d.get("capacity"), "capacity"),
                    _int(d.get("inserted"), "inserted"), _int(d.get("sampled"), "sampled"),
-                   rejected, actors)
+                   rejected, actors, limited)
 
 
 @dataclass
@@ -352,7 +461,8 @@ class Weights:
 
 
 MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Progress,
-                                     SampleRequest, Batch, ReplayStats, Weights)}
+                                     SampleRequest, Batch, PriorityUpdate, CreditRequest,
+                                     Credit, ReplayStats, Weights)}
 
 
 def encode(msg) -> bytes:

@@ -5,18 +5,22 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from proto.keys import Keys
-from proto.messages import (Batch, ReplayStats, SampleRequest, TransitionChunk, WireError,
-                            decode, encode)
+from proto.messages import (Credit, CreditRequest, PriorityUpdate, ReplayStats, SampleRequest,
+                            TransitionChunk, WireError, decode, encode)
 from proto.transport import DEFAULT_ROUTER, MSGPACK, Rejections, defended, open_client, status_publisher
 
-from .storage import FrameRing
+from .rate_limiter import SampleToInsertRatio
+from .storage import FrameRing, empty_batch
 
 log = logging.getLogger("replay")
+
+SNAPSHOT_FILE = "replay.npz"
 
 
 @dataclass
@@ -24,11 +28,25 @@ class ReplaySettings:
     router: str = DEFAULT_ROUTER
     """Zenoh router endpoint to connect to."""
     run: str = "dino"
-    """Run id: namespaces every key of this run."""
+    """Run id: namespaces every key of this run, and names runs/<run>/replay/."""
+    runs_dir: str = "runs"
+    """Folder under which runs/<run>/replay/replay.npz snapshots are written."""
     capacity: int = 50_000
     """Transitions kept; the oldest are evicted first."""
     min_size: int = 1_000
     """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
+    samples_per_insert: float = 2.0
+    """Transitions sampled per transition inserted, kept by slowing whichever side is ahead (0: off; the paper's setting is 16)."""
+    rate_tolerance: float = 2_000.0
+    """How many inserts' worth of samples either side may run ahead before it waits."""
+    prioritized: bool = False
+    """Sample in proportion to priority ** alpha (priorities sent by the learner) instead of uniformly."""
+    alpha: float = 0.6
+    """Priority exponent of prioritized sampling (0: uniform)."""
+    snapshot_interval_s: float = 600.0
+    """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
+    resume: bool = False
+    """Reload runs/<run>/replay/replay.npz at start."""
     seed: int = 0
     """Seed of the sampler."""
     stats_interval_s: float = 1.0
@@ -38,93 +56,178 @@ class ReplaySettings:
 class _ActorStream:
     """Sequence bookkeeping of one actor's chunks."""
 
+    MAX_MISSING = 1024
+
     def __init__(self) -> None:
         self.last_seq = -1
         self.chunks = 0
         self.lost = 0
         self.duplicated = 0
+        self.out_of_order = 0
         self.policy_version = 0
+        self.missing: set[int] = set()
+
+    def accept(self, seq: int) -> bool | None:
+        """True: follows the previous chunk; False: after a gap; None: drop it (late or repeated)."""
+        if seq <= self.last_seq:
+            if seq in self.missing:  # counted lost when the gap was seen; it came late
+                self.missing.discard(seq)
+                self.lost -= 1
+                self.out_of_order += 1
+            else:
+                self.duplicated += 1
+            return None
+        gap = seq - self.last_seq - 1 if self.last_seq >= 0 else 0
+        if gap and len(self.missing) + gap <= self.MAX_MISSING:
+            self.missing.update(range(self.last_seq + 1, seq))
+        self.lost += gap
+        self.last_seq = seq
+        self.chunks += 1
+        return gap == 0
 
     def as_dict(self) -> dict:
         return {"chunks": self.chunks, "lost": self.lost, "duplicated": self.duplicated,
-                "policy_version": self.policy_version}
+                "out_of_order": self.out_of_order, "policy_version": self.policy_version,
+                "last_seq": self.last_seq}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "_ActorStream":
+        s = cls()
+        s.chunks, s.lost, s.duplicated = d["chunks"], d["lost"], d["duplicated"]
+        s.out_of_order, s.policy_version, s.last_seq = d["out_of_order"], d["policy_version"], d["last_seq"]
+        return s
 
 
 class Replay:
-    """Storage plus the bookkeeping the service reports; safe to call from Zenoh threads."""
+    """Storage, rate limiter and bookkeeping; safe to call from Zenoh threads."""
 
     def __init__(self, settings: ReplaySettings) -> None:
         self.settings = settings
-        self.ring = FrameRing(settings.capacity)
+        self.ring = FrameRing(settings.capacity, prioritized=settings.prioritized,
+                              alpha=settings.alpha)
+        self.limiter = SampleToInsertRatio(settings.samples_per_insert, settings.min_size,
+                                           settings.rate_tolerance)
         self.rng = np.random.default_rng(settings.seed)
         self.rejections = Rejections("replay")
         self.streams: dict[str, _ActorStream] = {}
         self.inserted = 0
         self.sampled = 0
+        self.waits = {"sample": 0, "insert": 0}  # requests the rate limiter told to wait
         self._lock = threading.Lock()
 
     def insert(self, chunk: TransitionChunk, _where: str = "") -> None:
         with self._lock:
             stream = self.streams.setdefault(chunk.actor, _ActorStream())
-            if chunk.seq <= stream.last_seq:
-                stream.duplicated += 1  # a repeat or a late chunk: its steps are already linked past
+            continues = stream.accept(chunk.seq)
+            if continues is None:
                 return
-            gap = chunk.seq - stream.last_seq - 1
-            continues = gap == 0
-            if stream.last_seq >= 0:
-                stream.lost += gap
-            stream.last_seq = chunk.seq
-            stream.chunks += 1
             stream.policy_version = chunk.policy_version
             self.inserted += self.ring.add(chunk.actor, chunk.frames, chunk.first, chunk.actions,
                                            chunk.rewards, chunk.terminals, chunk.epsilons,
                                            continues=continues)
 
-    def sample(self, request: SampleRequest) -> Batch:
+    def sample(self, request: SampleRequest):
         with self._lock:
-            if self.ring.size < self.settings.min_size:
-                return self.ring.sample(0, self.rng)
-            batch = self.ring.sample(request.batch, self.rng)
+            size = self.ring.size
+            if not self.limiter.can_sample(size, self.inserted, self.sampled, request.batch):
+                status = "min_size" if size < self.limiter.min_size else "rate_limited"
+                self.waits["sample"] += status == "rate_limited"
+                return empty_batch(request.n_step, status)
+            batch = self.ring.sample(request.batch, self.rng, request.n_step)
             self.sampled += len(batch)
             return batch
+
+    def credit(self, request: CreditRequest) -> Credit:
+        with self._lock:
+            granted = self.limiter.can_insert(self.ring.size, self.inserted, self.sampled,
+                                              request.steps)
+            self.waits["insert"] += not granted
+            return Credit(granted)
+
+    def update_priorities(self, msg: PriorityUpdate, _where: str = "") -> None:
+        with self._lock:
+            self.ring.update_priorities(msg.ids, msg.priorities)
 
     def stats(self) -> ReplayStats:
         with self._lock:
             return ReplayStats(size=self.ring.size, capacity=self.ring.capacity,
                                inserted=self.inserted, sampled=self.sampled,
                                rejected=self.rejections.snapshot(),
-                               actors={k: s.as_dict() for k, s in self.streams.items()})
+                               actors={k: s.as_dict() for k, s in self.streams.items()},
+                               rate_limited=dict(self.waits))
+
+    def save(self, path: Path) -> None:
+        with self._lock:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.ring.save(path, {"inserted": self.inserted, "sampled": self.sampled,
+                                  "streams": {k: s.as_dict() for k, s in self.streams.items()}})
+
+    def load(self, path: Path) -> None:
+        with self._lock:
+            extra = self.ring.load(path)
+            self.inserted, self.sampled = extra["inserted"], extra["sampled"]
+            self.streams = {k: _ActorStream.from_dict(v) for k, v in extra["streams"].items()}
 
 
-def _answer(replay: Replay, query: zenoh.Query) -> None:
-    where = str(query.key_expr)
-    try:
-        payload = query.payload
-        if payload is None:
-            raise WireError("empty")
-        request = decode(payload.to_bytes(), SampleRequest)
-        query.reply(query.key_expr, encode(replay.sample(request)), encoding=MSGPACK)
-    except WireError as exc:
-        replay.rejections.add(exc.reason, where)
-        query.reply_err(f"rejected: {exc.reason}")
-    except Exception:
-        replay.rejections.add("handler_error", where)
-        log.exception("sample request failed")
+class SnapshotError(RuntimeError):
+    pass
+
+
+def _queryable(replay: Replay, kind, answer):
+    """A queryable callback that decodes ``kind``, replies ``answer(msg)``, never raises."""
+
+    def callback(query: zenoh.Query) -> None:
+        where = str(query.key_expr)
+        try:
+            if query.payload is None:
+                raise WireError("empty")
+            reply = answer(decode(query.payload.to_bytes(), kind))
+            query.reply(query.key_expr, encode(reply), encoding=MSGPACK)
+        except WireError as exc:
+            replay.rejections.add(exc.reason, where)
+            query.reply_err(f"rejected: {exc.reason}")
+        except Exception:
+            replay.rejections.add("handler_error", where)
+            log.exception("query on %s failed", where)
+
+    return callback
 
 
 def run(settings: ReplaySettings, stop: threading.Event) -> None:
     keys = Keys(settings.run)
     replay = Replay(settings)
+    snapshot = Path(settings.runs_dir) / settings.run / "replay" / SNAPSHOT_FILE
+    if settings.resume:
+        if not snapshot.is_file():
+            raise SnapshotError(f"no replay snapshot at {snapshot}; start without --resume, or "
+                                f"pass the --run and --runs-dir of the run to continue")
+        try:
+            replay.load(snapshot)
+        except (ValueError, KeyError, OSError) as exc:
+            raise SnapshotError(f"cannot resume from {snapshot}: {exc}") from None
+        log.info("replay resumed %d transitions from %s", replay.ring.size, snapshot)
     with open_client(settings.router) as session:
         session.declare_subscriber(keys.all_transitions,
                                    defended(TransitionChunk, replay.insert, replay.rejections))
-        session.declare_queryable(keys.sample, lambda q: _answer(replay, q))
+        session.declare_subscriber(keys.priorities,
+                                   defended(PriorityUpdate, replay.update_priorities, replay.rejections))
+        session.declare_queryable(keys.sample, _queryable(replay, SampleRequest, replay.sample))
+        session.declare_queryable(keys.credit, _queryable(replay, CreditRequest, replay.credit))
         stats_pub = status_publisher(session, keys.replay_stats)
         token = session.liveliness().declare_token(keys.alive("replay", "0"))
-        log.info("replay up: run %s, capacity %d, serving batches from %d transitions",
-                 settings.run, settings.capacity, settings.min_size)
+        log.info("replay up: run %s, capacity %d, %s sampling from %d transitions, "
+                 "samples per insert %s", settings.run, settings.capacity,
+                 "prioritized" if settings.prioritized else "uniform", settings.min_size,
+                 settings.samples_per_insert if replay.limiter.enabled else "unlimited")
+        next_snapshot = time.monotonic() + settings.snapshot_interval_s
         while not stop.wait(settings.stats_interval_s):
             stats_pub.put(encode(replay.stats()))
+            if settings.snapshot_interval_s > 0 and time.monotonic() >= next_snapshot:
+                replay.save(snapshot)
+                next_snapshot = time.monotonic() + settings.snapshot_interval_s
         token.undeclare()
-        s = replay.stats()
-        log.info("replay stopping: %d stored, %d inserted, %d sampled", s.size, s.inserted, s.sampled)
+    if settings.snapshot_interval_s > 0:
+        replay.save(snapshot)
+    s = replay.stats()
+    log.info("replay stopped: %d stored, %d inserted, %d sampled; snapshot %s", s.size,
+             s.inserted, s.sampled, snapshot if settings.snapshot_interval_s > 0 else "off")

@@ -51,9 +51,26 @@ def test_batch_loss_is_mse_against_the_target():
     target_table = torch.tensor([[0.0, 0.0], [0.0, 0.0], [1.0, 3.0], [4.0, 2.0]])
     obs = torch.tensor([0, 1]).view(2, 1, 1, 1).expand(2, 4, 1, 1)
     next_obs = torch.tensor([2, 3]).view(2, 1, 1, 1).expand(2, 4, 1, 1)
-    loss, q_mean = batch_loss("dqn", _Fixed(online_table), _Fixed(target_table), GAMMA,
+    loss, q_mean, td = batch_loss("dqn", _Fixed(online_table), _Fixed(target_table), GAMMA,
                               obs, torch.tensor([1, 0]), R[:2], DONE[:2], next_obs, EPS[:2])
     q = torch.tensor([2.0, 1.0])
     y = torch.tensor([0.1 + 0.9 * 3.0, 0.1 + 0.9 * 4.0])
     torch.testing.assert_close(loss, ((q - y) ** 2).mean())
     torch.testing.assert_close(q_mean, q.mean())
+    torch.testing.assert_close(td, (q - y).abs())
+
+
+def test_importance_weights_scale_each_sample():
+    table = torch.tensor([[1.0, 0.0], [2.0, 0.0]])
+    obs = torch.tensor([0, 1]).view(2, 1, 1, 1).expand(2, 4, 1, 1)
+    zero = torch.zeros(2)
+    loss, _, _ = batch_loss("dqn", _Fixed(table), _Fixed(torch.zeros(2, 2)), GAMMA, obs,
+                            torch.tensor([0, 0]), zero, zero, obs, zero,
+                            weights=torch.tensor([1.0, 0.5]))
+    torch.testing.assert_close(loss, torch.tensor((1.0 * 1.0 + 0.5 * 4.0) / 2))
+
+
+def test_n_step_discount_per_sample():
+    y = td_target("dqn", torch.tensor([1.0, 1.0]), torch.zeros(2), torch.tensor([0.81, 0.9]),
+                  torch.tensor([[1.0, 2.0], [1.0, 2.0]]))
+    torch.testing.assert_close(y, torch.tensor([1.0 + 0.81 * 2.0, 1.0 + 0.9 * 2.0]))

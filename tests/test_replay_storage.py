@@ -172,7 +172,7 @@ class Feeder:
             assert keys[-1] in allowed, keys
             assert keys == [(a, e, max(step.seg, s - k)) for k in range(STACK, -1, -1)]
             assert batch.actions[i] == action_of(keys[-1])
-            assert batch.rewards[i] == reward_of(keys[-1])
+            assert batch.rewards[i, 0] == reward_of(keys[-1])
             assert batch.terminals[i] == step.terminal
             nxt = self.successor(step)
             if nxt is None:
@@ -256,7 +256,7 @@ def test_terminal_rewards_and_next_fields():
         b = ring.sample(16, rng)
         for i, key in enumerate(feeder.check(b)):
             got[key] = (int(b.terminals[i]), int(b.next_actions[i]), float(b.next_epsilons[i]),
-                        float(b.rewards[i]), int(b.actions[i]))
+                        float(b.rewards[i, 0]), int(b.actions[i]))
     assert got[(4, 0, 3)][:3] == (1, NO_ACTION, epsilon_of((4, 0, 3)))
     assert got[(4, 0, 2)][:3] == (0, action_of((4, 0, 3)), epsilon_of((4, 0, 3)))
     assert got[(4, 1, 2)][:3] == (0, NO_ACTION, epsilon_of((4, 1, 2)))
@@ -384,3 +384,97 @@ def test_sampling_is_uniform():
     # chi-square with n - 1 degrees of freedom: mean n - 1, standard deviation about 14.
     assert chi2 < n - 1 + 5 * np.sqrt(2 * (n - 1))
     assert min(counts.values()) > 0
+
+
+def _episode(ring: FrameRing, actor: str, rewards: list[float], terminal: bool, tag: int) -> None:
+    """One episode in one chunk: a reset frame, then one frame per reward; frame i is filled with tag + i."""
+    n = len(rewards) + 1
+    frames = np.stack([np.full((FRAME_H, FRAME_W), tag + i, np.uint8) for i in range(n)])
+    first = np.zeros(n, np.uint8)
+    first[0] = 1
+    terminals = np.zeros(n, np.uint8)
+    terminals[-1] = terminal
+    ring.add(actor, frames, first, np.arange(n, dtype=np.uint8) % 2,
+             np.asarray([0.0, *rewards], np.float32), terminals, np.full(n, 0.25, np.float32))
+
+
+def test_n_step_sums_and_next_states():
+    ring = FrameRing(100)
+    _episode(ring, "a", [1.0, 2.0, 3.0, 4.0, -10.0], terminal=True, tag=0)
+    rng = np.random.default_rng(0)
+    seen = {}
+    for _ in range(30):
+        b = ring.sample(8, rng, n_step=3)
+        assert b.frames.shape == (8, STACK + 3, FRAME_H, FRAME_W)
+        for i in range(len(b)):
+            j = int(b.frames[i, STACK - 1, 0, 0]) + 1  # index of the transition's own frame
+            seen[j] = (b.rewards[i].tolist(), int(b.steps[i]), int(b.terminals[i]),
+                       [int(f[0, 0]) for f in b.frames[i, b.steps[i]:b.steps[i] + STACK]])
+    assert sorted(seen) == [1, 2, 3, 4, 5]
+    assert seen[1] == ([1.0, 2.0, 3.0], 3, 0, [0, 1, 2, 3])  # s' = stack ending at frame 3
+    assert seen[3] == ([3.0, 4.0, -10.0], 3, 1, [2, 3, 4, 5])
+    assert seen[4] == ([4.0, -10.0, 0.0], 2, 1, [2, 3, 4, 5])  # the episode ends after 2 steps
+    assert seen[5] == ([-10.0, 0.0, 0.0], 1, 1, [2, 3, 4, 5])
+
+
+def test_n_step_stops_at_the_newest_frame():
+    ring = FrameRing(100)
+    _episode(ring, "a", [1.0, 1.0], terminal=False, tag=0)  # no successor of frame 2 yet
+    b = ring.sample(64, np.random.default_rng(1), n_step=4)
+    by_frame = {int(b.frames[i, STACK - 1, 0, 0]) + 1: int(b.steps[i]) for i in range(len(b))}
+    assert by_frame == {1: 2, 2: 1}
+    assert not b.terminals.any()
+
+
+def test_prioritized_frequencies_follow_priorities():
+    ring = FrameRing(100, prioritized=True, alpha=1.0)
+    _episode(ring, "a", [0.0] * 4, terminal=False, tag=0)
+    rng = np.random.default_rng(2)
+    all_ids = np.arange(1, 5)  # write ids of the 4 transitions (id 0 is the reset frame)
+    assert set(ring.sample(100, rng).ids.tolist()) == set(all_ids.tolist())
+    priorities = np.array([1.0, 2.0, 3.0, 4.0])
+    assert ring.update_priorities(all_ids, priorities) == 4
+    counts = dict.fromkeys(all_ids.tolist(), 0)
+    draws = 40_000
+    for _ in range(draws // 1000):
+        b = ring.sample(1000, rng)
+        for i, probability in zip(b.ids.tolist(), b.probs.tolist()):
+            counts[i] += 1
+            assert probability == pytest.approx(priorities[all_ids.tolist().index(i)] / priorities.sum())
+    expected = draws * priorities / priorities.sum()
+    observed = np.array([counts[i] for i in all_ids.tolist()])
+    assert np.all(np.abs(observed - expected) < 5 * np.sqrt(expected))
+
+
+def test_alpha_flattens_priorities_and_stale_ids_are_ignored():
+    ring = FrameRing(10, headroom=0, prioritized=True, alpha=0.5)
+    _episode(ring, "a", [0.0] * 3, terminal=False, tag=0)
+    b = ring.sample(64, np.random.default_rng(3))
+    ids = np.unique(b.ids)
+    ring.update_priorities(ids, np.array([1.0, 4.0, 9.0]))
+    b = ring.sample(1, np.random.default_rng(3))
+    assert sorted(set(np.round(ring._tree.get(ids % ring._slots), 6))) == [1.0, 2.0, 3.0]
+    for _ in range(3):
+        _episode(ring, "a", [0.0] * 3, terminal=False, tag=100)  # evicts the first episode
+    assert ring.update_priorities(ids, np.array([5.0, 5.0, 5.0])) == 0
+
+
+def test_snapshot_round_trip(tmp_path):
+    ring = FrameRing(200, prioritized=True)
+    for k in range(5):
+        _episode(ring, f"a{k % 2}", [0.1] * 30, terminal=k % 2 == 0, tag=k * 40)
+    b = ring.sample(8, np.random.default_rng(0))
+    ring.update_priorities(b.ids, np.full(len(b), 7.0))
+    path = tmp_path / "replay.npz"
+    ring.save(path, {"inserted": 150})
+    assert [p.name for p in tmp_path.iterdir()] == ["replay.npz"]
+
+    copy = FrameRing(200, prioritized=True)
+    assert copy.load(path) == {"inserted": 150}
+    assert copy.size == ring.size
+    x = ring.sample(32, np.random.default_rng(5))
+    y = copy.sample(32, np.random.default_rng(5))
+    for name in ("frames", "actions", "rewards", "terminals", "ids", "probs"):
+        assert np.array_equal(getattr(x, name), getattr(y, name)), name
+    with pytest.raises(ValueError, match="capacity"):
+        FrameRing(300).load(path)

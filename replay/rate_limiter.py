@@ -1,0 +1,36 @@
+"""When the learner may sample and actors may insert (Reverb's MinSize + SampleToInsertRatio)."""
+from __future__ import annotations
+
+
+class SampleToInsertRatio:
+    """Keeps transitions sampled close to ``samples_per_insert`` x transitions inserted.
+
+    ``diff = inserted * samples_per_insert - sampled`` must stay within ``tolerance``
+    inserts' worth of samples of its value at ``min_size``: sampling waits when the
+    learner is ahead, inserting waits when the actors are ahead. Nothing is sampled
+    below ``min_size`` transitions; ``samples_per_insert <= 0`` turns the ratio off.
+    """
+
+    def __init__(self, samples_per_insert: float, min_size: int, tolerance: float) -> None:
+        self.samples_per_insert = samples_per_insert
+        self.min_size = min_size
+        buffer = tolerance * samples_per_insert
+        self._min_diff = samples_per_insert * min_size - buffer
+        self._max_diff = samples_per_insert * min_size + buffer
+
+    @property
+    def enabled(self) -> bool:
+        return self.samples_per_insert > 0
+
+    def _diff(self, inserted: int, sampled: int) -> float:
+        return inserted * self.samples_per_insert - sampled
+
+    def can_sample(self, size: int, inserted: int, sampled: int, n: int) -> bool:
+        if size < self.min_size:
+            return False
+        return not self.enabled or self._diff(inserted, sampled) - n >= self._min_diff
+
+    def can_insert(self, size: int, inserted: int, sampled: int, n: int) -> bool:
+        if not self.enabled or size < self.min_size:
+            return True
+        return self._diff(inserted, sampled) + n * self.samples_per_insert <= self._max_diff
