@@ -127,11 +127,18 @@ class InsertCredit:
     def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str) -> None:
         self._querier = session.declare_querier(keys.credit, timeout=2.0)
         self._actor = actor_id
-        self.waited_s = 0.0
+        self._waited_s = 0.0
+        self._since: float | None = None
+
+    @property
+    def waited_s(self) -> float:
+        """Seconds spent waiting so far, the current wait included."""
+        since = self._since
+        return self._waited_s + (time.monotonic() - since if since is not None else 0.0)
 
     def wait(self, steps: int, stop: threading.Event) -> None:
         request = encode(CreditRequest(self._actor, steps))
-        start = time.monotonic()
+        self._since = time.monotonic()
         while not stop.is_set():
             granted = None
             for reply in self._querier.get(payload=request):
@@ -144,7 +151,8 @@ class InsertCredit:
                 break
             # Refused, or no replay to ask: hold the chunk (and the game) and ask again.
             stop.wait(self.RETRY_S if granted is False else 0.5)
-        self.waited_s += time.monotonic() - start
+        self._waited_s += time.monotonic() - self._since
+        self._since = None
 
 
 def _fetch_latest(session: zenoh.Session, keys: Keys, policy: Policy) -> None:
@@ -187,7 +195,18 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
 
     chunk = _Chunk(settings.chunk_steps)
     seq = env_steps = episodes = 0
-    next_status = 0.0
+
+    def status() -> bytes:
+        return encode(ActorStatus(actor_id, env_steps, episodes, policy.version, policy.epsilon,
+                                  sum(policy.rejections.snapshot().values()), credit.waited_s))
+
+    def heartbeat() -> None:
+        # Its own thread: the status goes on while the actor waits for the rate limiter.
+        while not stop.wait(1.0):
+            status_pub.put(status())
+
+    beat = threading.Thread(target=heartbeat, name="status", daemon=True)
+    beat.start()
 
     def flush() -> None:
         nonlocal seq
@@ -216,13 +235,9 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
             chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
         if chunk.full():
             flush()
-        now = time.monotonic()
-        if now >= next_status:
-            status_pub.put(encode(ActorStatus(actor_id, env_steps, episodes, policy.version,
-                                              policy.epsilon)))
-            next_status = now + 1.0
+    beat.join()
     flush()
-    status_pub.put(encode(ActorStatus(actor_id, env_steps, episodes, policy.version, policy.epsilon)))
+    status_pub.put(status())
     token.undeclare()
     log.info("actor %s stopping after %d steps, %d episodes, %.1f s waiting for the replay",
              actor_id, env_steps, episodes, credit.waited_s)

@@ -42,7 +42,7 @@ class Monitor:
         carried = carried or {}
         self.rejections = Rejections("learner")
         self.counts = {a: _ActorCount(n) for a, n in carried.get("actor_env_steps", {}).items()}
-        self.policy_versions: dict[str, int] = {}
+        self.statuses: dict[str, ActorStatus] = {}
         self.alive: set[str] = set()
         self.episodes = carried.get("episodes", 0)
         self.score_max = carried.get("score_max", 0)
@@ -64,7 +64,7 @@ class Monitor:
     def _on_status(self, msg: ActorStatus, _where: str) -> None:
         with self._lock:
             self.counts.setdefault(msg.actor, _ActorCount()).report(msg.env_steps)
-            self.policy_versions[msg.actor] = msg.policy_version
+            self.statuses[msg.actor] = msg
 
     def _on_episode(self, msg: Episode, _where: str) -> None:
         with self._lock:
@@ -123,6 +123,8 @@ class Monitor:
                 "score_mean10": sum(scores) / len(scores) if scores else None,
                 "score_max": self.score_max,
                 "actors_alive": len(self.alive),
-                "actor_policy_versions": dict(self.policy_versions),
+                "actor_policy_versions": {a: m.policy_version for a, m in self.statuses.items()},
+                "actors_rejected": sum(m.rejected for m in self.statuses.values()),
+                "actors_waited_s": round(sum(m.waited_s for m in self.statuses.values()), 2),
                 "policy_lag": max(lags) if lags else None,
             }

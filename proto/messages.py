@@ -155,17 +155,21 @@ class ActorStatus:
     episodes: int
     policy_version: int
     epsilon: float
+    rejected: int = 0  # payloads this actor rejected since start
+    waited_s: float = 0.0  # seconds spent waiting for the replay's rate limiter
 
     def fields(self) -> dict:
         return {"actor": self.actor, "env_steps": self.env_steps, "episodes": self.episodes,
-                "policy_version": self.policy_version, "epsilon": self.epsilon}
+                "policy_version": self.policy_version, "epsilon": self.epsilon,
+                "rejected": self.rejected, "waited_s": self.waited_s}
 
     @classmethod
     def from_fields(cls, d: dict) -> "ActorStatus":
         return cls(_ident(d.get("actor"), "actor"), _int(d.get("env_steps"), "env_steps"),
                    _int(d.get("episodes"), "episodes"),
                    _int(d.get("policy_version"), "policy_version"),
-                   _float(d.get("epsilon"), "epsilon"))
+                   _float(d.get("epsilon"), "epsilon"), _int(d.get("rejected"), "rejected"),
+                   _float(d.get("waited_s"), "waited_s"))
 
 
 @dataclass

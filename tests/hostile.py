@@ -1,0 +1,59 @@
+"""Hostile payloads: what a broken or malicious peer might send to a decoder."""
+import msgpack
+import numpy as np
+
+from proto import messages as m
+
+
+def hostile_payloads(valid: bytes, kind, count: int, seed: int = 0):
+    """Random bytes, truncations, bit flips, wrong structures and oversized payloads."""
+    rng = np.random.default_rng(seed)
+    fields = msgpack.unpackb(valid)
+    junk_values = [None, -1, 2**64 - 1, -(2**63), 1.5, "x", b"\x00" * 3, [], {}, True, "a/b"]
+    for i in range(count):
+        mode = i % 6
+        if mode == 0:
+            yield rng.bytes(int(rng.integers(0, 200)))
+        elif mode == 1:
+            yield valid[: int(rng.integers(0, len(valid)))]
+        elif mode == 2:
+            b = bytearray(valid)
+            for pos in rng.integers(0, len(b), int(rng.integers(1, 8))):
+                b[pos] = int(rng.integers(0, 256))
+            yield bytes(b)
+        elif mode == 3:
+            d = dict(fields)
+            key = list(d)[int(rng.integers(0, len(d)))]
+            d[key] = junk_values[int(rng.integers(0, len(junk_values)))]
+            yield msgpack.packb(d, use_bin_type=True)
+        elif mode == 4:
+            d = dict(fields)
+            d.pop(list(d)[int(rng.integers(0, len(d)))])
+            yield msgpack.packb(d, use_bin_type=True)
+        elif i % 600 == 5:
+            yield b"\x00" * (kind.MAX_BYTES + 1)
+        else:
+            yield msgpack.packb(rng.integers(0, 9, int(rng.integers(0, 20))).tolist())
+
+
+def _example(kind):
+    """One valid message of each type, the seed of the hostile payloads."""
+    n, z8, z32 = 3, np.zeros(3, np.uint8), np.zeros(3, np.float32)
+    return {
+        m.TransitionChunk: m.TransitionChunk("a0", 5, 2, np.ones((n, 80, 80), np.uint8), z8, z8, z32, z8, z32),
+        m.Episode: m.Episode("a0", 120, 300, False),
+        m.ActorStatus: m.ActorStatus("a0", 1000, 4, 2, 0.1, 0, 0.5),
+        m.Progress: m.Progress(1000, 0.05, 3),
+        m.SampleRequest: m.SampleRequest(16, 3),
+        m.Batch: m.Batch(np.ones((n, m.STACK + 2, 80, 80), np.uint8), z8, np.zeros((n, 2), np.float32),
+                         np.ones(n, np.uint8), z8, z8, z32, np.arange(n), z32 + 0.5, 9, True),
+        m.PriorityUpdate: m.PriorityUpdate(np.arange(n), z32 + 1),
+        m.CreditRequest: m.CreditRequest("a0", 32),
+        m.Credit: m.Credit(True),
+        m.ReplayStats: m.ReplayStats(10, 50, 12, 30, {"bad": 1}, {"a0": {"lost": 0}}, {"sample": 2}),
+        m.Weights: m.Weights(4, "tiny", {"w": ("<f4", (2, 3), np.ones(6, "<f4").tobytes())}),
+    }[kind]
+
+
+def sample_payload(kind) -> bytes:
+    return m.encode(_example(kind))

@@ -1,0 +1,102 @@
+"""Messages: property-based round trips, and 10,000 hostile payloads per decoder."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hostile import hostile_payloads, sample_payload
+from proto import messages as m
+
+ids = st.text(st.characters(codec="ascii", categories=["L", "N"]), min_size=1, max_size=64)
+u32 = st.integers(0, 2**32)
+f32 = st.floats(-1e6, 1e6, width=32)
+
+
+@st.composite
+def chunks(draw):
+    n = draw(st.integers(1, 8))
+    rng = np.random.default_rng(draw(u32))
+    return m.TransitionChunk(
+        draw(ids), draw(u32), draw(u32), rng.integers(0, 256, (n, 80, 80), dtype=np.uint8),
+        rng.integers(0, 2, n).astype(np.uint8), rng.integers(0, 3, n).astype(np.uint8),
+        rng.normal(size=n).astype(np.float32), rng.integers(0, 2, n).astype(np.uint8),
+        rng.random(n).astype(np.float32))
+
+
+@st.composite
+def batches(draw):
+    n, k = draw(st.integers(0, 6)), draw(st.integers(1, 4))
+    rng = np.random.default_rng(draw(u32))
+    return m.Batch(rng.integers(0, 256, (n, m.STACK + k, 80, 80), dtype=np.uint8),
+                   rng.integers(0, 3, n).astype(np.uint8), rng.normal(size=(n, k)).astype(np.float32),
+                   rng.integers(1, k + 1, n).astype(np.uint8), rng.integers(0, 2, n).astype(np.uint8),
+                   rng.integers(0, 256, n).astype(np.uint8), rng.random(n).astype(np.float32),
+                   rng.integers(0, 2**40, n), rng.random(n).astype(np.float32),
+                   draw(u32), draw(st.booleans()), draw(st.sampled_from(m.BATCH_STATUSES)))
+
+
+@st.composite
+def weights(draw):
+    rng = np.random.default_rng(draw(u32))
+    shapes = draw(st.lists(st.lists(st.integers(0, 5), min_size=1, max_size=3), min_size=1, max_size=4))
+    tensors = {f"layer{i}.weight": ("<f4", tuple(s), rng.normal(size=s).astype("<f4").tobytes())
+               for i, s in enumerate(shapes)}
+    return m.Weights(draw(u32), draw(ids), tensors)
+
+
+MESSAGES = {
+    m.TransitionChunk: chunks(),
+    m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans()),
+    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, f32, u32, f32),
+    m.Progress: st.builds(m.Progress, u32, f32, u32),
+    m.SampleRequest: st.builds(m.SampleRequest, st.integers(1, m.MAX_BATCH), st.integers(1, m.MAX_N_STEP)),
+    m.Batch: batches(),
+    m.PriorityUpdate: st.builds(lambda n, seed: m.PriorityUpdate(
+        np.arange(n, dtype=np.int64), np.random.default_rng(seed).random(n).astype(np.float32)),
+        st.integers(1, 50), u32),
+    m.CreditRequest: st.builds(m.CreditRequest, ids, st.integers(1, m.MAX_CHUNK_STEPS)),
+    m.Credit: st.builds(m.Credit, st.booleans()),
+    m.ReplayStats: st.builds(m.ReplayStats, u32, u32, u32, u32,
+                             st.dictionaries(ids, u32, max_size=3),
+                             st.dictionaries(ids, st.dictionaries(ids, u32, max_size=3), max_size=3),
+                             st.dictionaries(ids, u32, max_size=2)),
+    m.Weights: weights(),
+}
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b, equal_nan=True)
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def test_every_message_type_is_covered():
+    assert set(MESSAGES) == set(m.MESSAGE_TYPES.values())
+
+
+@pytest.mark.parametrize("kind", list(MESSAGES), ids=lambda k: k.TYPE)
+def test_round_trip(kind):
+    @settings(max_examples=60, deadline=None)
+    @given(MESSAGES[kind])
+    def check(msg):
+        back = m.decode(m.encode(msg), kind)
+        assert all(_same(getattr(msg, f), getattr(back, f)) for f in msg.__dataclass_fields__)
+
+    check()
+
+
+@pytest.mark.parametrize("kind", list(MESSAGES), ids=lambda k: k.TYPE)
+def test_hostile_payloads_raise_only_wire_errors(kind):
+    valid = sample_payload(kind)
+    reasons = {}
+    for payload in hostile_payloads(valid, kind, 10_000):
+        try:
+            m.decode(payload, kind)
+        except m.WireError as exc:
+            reasons[exc.reason] = reasons.get(exc.reason, 0) + 1
+    assert sum(reasons.values()) > 5_000, reasons
+    assert "too_large" in reasons and "not_msgpack" in reasons

@@ -1,0 +1,103 @@
+"""Replay bookkeeping, rate limiting, and snapshots through the real service."""
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from conftest import dino, wait_for
+from proto.keys import Keys
+from proto.messages import Credit, CreditRequest, ReplayStats, SampleRequest, Batch, decode, encode
+from proto.transport import open_client
+from replay.rate_limiter import SampleToInsertRatio
+from replay.service import Replay, ReplaySettings, _ActorStream
+from synthetic import SyntheticActor
+
+
+def test_sequence_accounting():
+    s = _ActorStream()
+    assert s.accept(0) is True and s.accept(1) is True
+    assert s.accept(4) is False  # 2 and 3 lost
+    assert s.lost == 2
+    assert s.accept(3) is None  # came late: no longer lost, counted out of order
+    assert (s.lost, s.out_of_order, s.duplicated) == (1, 1, 0)
+    assert s.accept(4) is None and s.accept(1) is None
+    assert s.duplicated == 2
+    assert s.accept(5) is True
+
+
+def test_rate_limiter_keeps_the_ratio_within_tolerance():
+    r = SampleToInsertRatio(samples_per_insert=4, min_size=100, tolerance=10)
+    assert not r.can_sample(size=99, inserted=99, sampled=0, n=1)
+    assert r.can_insert(size=99, inserted=99, sampled=0, n=32)
+    # At min size, diff = 400: samples may run 40 ahead, inserts 10 ahead.
+    assert r.can_sample(100, 100, 0, 40) and not r.can_sample(100, 100, 0, 41)
+    assert r.can_insert(100, 100, 0, 10) and not r.can_insert(100, 100, 0, 11)
+    assert r.can_insert(100, 100, 400, 110)  # the learner caught up: room for more inserts
+    off = SampleToInsertRatio(0, 100, 10)
+    assert off.can_sample(100, 100, 10**9, 16) and off.can_insert(100, 10**9, 0, 32)
+
+
+def test_replay_holds_actors_and_learner_to_the_ratio():
+    replay = Replay(ReplaySettings(capacity=1000, min_size=50, samples_per_insert=2,
+                                   rate_tolerance=20, snapshot_interval_s=0))
+    from bench.common import random_chunks
+    inserted = 0
+    for chunk in random_chunks("a", 40, steps=10):
+        if not replay.credit(CreditRequest("a", 10)).granted:
+            break
+        replay.insert(chunk)
+        inserted = replay.inserted
+    assert 50 <= inserted <= 50 + 20 + 10, "actors stop within the tolerance past min size"
+    sampled = 0
+    while (b := replay.sample(SampleRequest(16))).status == "ok":
+        sampled += len(b)
+    assert b.status == "rate_limited"
+    # The ratio counts inserts past min size (as Reverb's SampleToInsertRatio does).
+    assert abs(sampled - 2 * (inserted - 50)) <= 2 * 20 + 16
+    assert replay.credit(CreditRequest("a", 10)).granted, "the learner caught up"
+    assert replay.stats().rate_limited["insert"] >= 1 and replay.stats().rate_limited["sample"] == 1
+
+
+def _stats(session, keys) -> ReplayStats | None:
+    got = []
+    sub = session.declare_subscriber(keys.replay_stats, lambda s: got.append(s.payload.to_bytes()))
+    wait_for(lambda: got, 5, 0.1)
+    sub.undeclare()
+    return decode(got[-1], ReplayStats) if got else None
+
+
+def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
+    run, keys = "snap", Keys("snap")
+    args = ["replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),
+            "--min-size", "10", "--samples-per-insert", "0"]
+    router = dino("router", "--listen", router_endpoint)
+    replay = dino(*args)
+    try:
+        with open_client(router_endpoint) as session:
+            with SyntheticActor(router_endpoint, run, steps_per_s=2000) as actor:
+                assert wait_for(lambda: (_stats(session, keys) or ReplayStats(0, 0, 0, 0)).size >= 500, 30)
+            stats = wait_for(lambda: _stats(session, keys), 10)
+            replay.send_signal(signal.SIGTERM)
+            assert replay.wait(timeout=20) == 0
+            assert (tmp_path / run / "replay" / "replay.npz").is_file()
+            replay = dino(*args, "--resume")
+            resumed = wait_for(lambda: _stats(session, keys), 30)
+            assert resumed.size == stats.size and resumed.inserted == stats.inserted
+            assert resumed.actors["syn-0"]["last_seq"] == actor.seq - 1
+            replies = [r.ok for r in session.get(keys.sample, payload=encode(SampleRequest(8)), timeout=5) if r.ok]
+            assert len(decode(replies[0].payload.to_bytes(), Batch)) == 8
+    finally:
+        for proc in (replay, router):
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+
+
+def test_resume_without_snapshot_is_one_clear_line(tmp_path, router_endpoint):
+    proc = dino("replay", "--router", router_endpoint, "--run", "none", "--runs-dir",
+                str(tmp_path), "--resume", env={"DINO_ROUTER_TIMEOUT_S": "2"})
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 1
+    lines = out.strip().splitlines()
+    assert len(lines) == 1 and "no replay snapshot" in lines[0] and "--resume" in lines[0]
