@@ -1,0 +1,329 @@
+"""``dino bench env``: observations per second of the game environment, and of one full
+actor loop.
+
+obs_per_s: ``env.step`` (act, K game frames, state and frame in one round trip, OpenCV
+preprocessing, stack) for one browser, and for two browsers in parallel (two processes,
+summed), per transport and K. The scripted policy plays (three actions), so episodes are
+long as in a trained agent's play; resets are part of the time.
+
+actor loop: env.step + a QNetwork forward pass (one torch thread, epsilon-greedy) +
+encoding a TransitionChunk every 32 steps and publishing it over a Zenoh client
+session through a local router (its own process) to a subscriber in another process.
+
+``--variants``: what the page could return per step, measured in one browser: each
+variant steps K frames and returns the state and the frame in one websocket round trip,
+decoded and preprocessed in Python (the figures behind the encoding the harness uses).
+
+Medians of ``--rounds`` runs of ``--seconds`` each; the final line is JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import base64
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+from .common import emit, free_endpoint, median, spawn, stop
+
+TRANSPORTS = ("websocket", "selenium")
+
+
+def _policy_loop(env, policy, seconds: float) -> float:
+    """Steps per second of ``env`` under ``policy`` for ``seconds``, resets included."""
+    obs, info = env.reset()
+    n, start = 0, time.perf_counter()
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        n += 1
+        if terminated or truncated:
+            obs, info = env.reset()
+        if n % 16 == 0 and time.perf_counter() - start >= seconds:
+            return n / (time.perf_counter() - start)
+
+
+def _env_worker(transport: str, ks: list[int], rounds: int, seconds: float, seed: int,
+                barrier, results) -> None:
+    """Measure every K ``rounds`` times in one browser; in step with the others via ``barrier``."""
+    from actor.env import ChromeDinoEnv
+    from actor.policies import ScriptedPolicy
+
+    env = ChromeDinoEnv(n_actions=3, transport=transport)
+    try:
+        env.reset(seed=seed)
+        policy = ScriptedPolicy(3)
+        for k in ks:
+            env.frame_skip = k
+            for _ in range(rounds):
+                if barrier is not None:
+                    barrier.wait(timeout=120)
+                results.put((k, _policy_loop(env, policy, seconds)))
+    finally:
+        env.close()
+
+
+def obs_per_s(transport: str, ks: list[int], rounds: int, seconds: float, browsers: int) -> dict:
+    """{K: median over rounds of the summed obs/s of ``browsers`` browsers}."""
+    ctx = mp.get_context("spawn")
+    results = ctx.Queue()
+    if browsers == 1:
+        _env_worker(transport, ks, rounds, seconds, 1, None, results)
+        rows = [results.get() for _ in range(len(ks) * rounds)]
+    else:
+        barrier = ctx.Barrier(browsers)
+        procs = [ctx.Process(target=_env_worker, daemon=True,
+                             args=(transport, ks, rounds, seconds, 1 + i, barrier, results))
+                 for i in range(browsers)]
+        for p in procs:
+            p.start()
+        rows = [results.get(timeout=300) for _ in range(len(ks) * rounds * browsers)]
+        for p in procs:
+            p.join(timeout=30)
+    out = {}
+    for k in ks:
+        per_round = [r for kk, r in rows if kk == k]
+        # The browsers run round i together (a barrier starts each round): sum them.
+        sums = [sum(per_round[i * browsers:(i + 1) * browsers]) for i in range(rounds)]
+        out[f"k{k}"] = {"median": median(sums), "rounds": [round(x, 1) for x in sums]}
+    return out
+
+
+def _count_chunks(router: str, key: str, ready, done, counts) -> None:
+    """A subscriber in its own process: counts the chunks and steps it receives."""
+    from proto.messages import TransitionChunk, decode
+    from proto.transport import open_client
+
+    received = {"chunks": 0, "steps": 0}
+
+    def on_sample(sample) -> None:
+        chunk = decode(sample.payload.to_bytes(), TransitionChunk)
+        received["chunks"] += 1
+        received["steps"] += len(chunk)
+
+    with open_client(router) as session:
+        session.declare_subscriber(key, on_sample)
+        ready.set()
+        done.wait(timeout=600)
+        time.sleep(0.5)
+    counts.put(received)
+
+
+def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -> dict:
+    """The actor's loop, as ``dino actor`` runs it: observe, choose, act, publish."""
+    import torch
+
+    from actor.env import ChromeDinoEnv
+    from proto.keys import Keys
+    from proto.messages import TransitionChunk, encode
+    from proto.network import QNetwork
+    from proto.transport import open_client, reliable_publisher
+
+    torch.set_num_threads(1)
+    router = free_endpoint()
+    key = Keys(f"bench-env-{int(time.time())}").transitions("bench-0")
+    ctx = mp.get_context("spawn")
+    ready, done, counts = ctx.Event(), ctx.Event(), ctx.Queue()
+    router_proc = spawn("router", "--listen", router)
+    sub = ctx.Process(target=_count_chunks, args=(router, key, ready, done, counts), daemon=True)
+    env = ChromeDinoEnv()
+    rates, sent_steps = [], 0
+    try:
+        sub.start()
+        if not ready.wait(timeout=60):
+            raise RuntimeError("the subscriber did not connect to the router")
+        net = QNetwork(2).eval()
+        rng = np.random.default_rng(0)
+        with open_client(router) as session:
+            pub = reliable_publisher(session, key)
+            deadline = time.monotonic() + 10
+            while not pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.05)
+            frames = np.zeros((chunk_steps, 80, 80), np.uint8)
+            first = np.zeros(chunk_steps, np.uint8)
+            actions = np.zeros(chunk_steps, np.uint8)
+            rewards = np.zeros(chunk_steps, np.float32)
+            terminals = np.zeros(chunk_steps, np.uint8)
+            epsilons = np.full(chunk_steps, 0.05, np.float32)
+            seq = 0
+
+            def flush(n: int) -> None:
+                nonlocal seq, sent_steps
+                pub.put(encode(TransitionChunk("bench-0", seq, 1, frames[:n].copy(), first[:n].copy(),
+                                               actions[:n].copy(), rewards[:n].copy(),
+                                               terminals[:n].copy(), epsilons[:n].copy())))
+                seq += 1
+                sent_steps += n
+
+            obs, _ = env.reset(seed=0)
+            for _ in range(rounds):
+                n, i, start = 0, 0, time.perf_counter()
+                while n % 16 or time.perf_counter() - start < seconds:
+                    if rng.random() < 0.05:
+                        action = int(rng.integers(2))
+                    else:
+                        with torch.no_grad():
+                            action = int(net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+                    obs, reward, terminated, truncated, _ = env.step(action)
+                    frames[i], first[i], actions[i] = obs[-1], 0, action
+                    rewards[i], terminals[i] = reward, terminated
+                    i += 1
+                    n += 1
+                    if terminated or truncated:
+                        flush(i)
+                        obs, _ = env.reset()
+                        frames[0], first[0], i = obs[-1], 1, 1
+                    elif i == chunk_steps:
+                        flush(i)
+                        i = 0
+                rates.append(n / (time.perf_counter() - start))
+                print(f"  actor loop round {len(rates)}: {rates[-1]:.1f} steps/s", flush=True)
+        done.set()
+        received = counts.get(timeout=30)
+    finally:
+        done.set()
+        env.close()
+        sub.join(timeout=10)
+        stop(router_proc)
+    return {"median": median(rates), "rounds": [round(x, 1) for x in rates],
+            "steps_published": sent_steps, "steps_received": received["steps"]}
+
+
+# What the page could return per step; each entry is (JS that returns [state, frame],
+# Python that turns the frame into the (80, 80) observation). See --variants.
+_VARIANT_JS = r"""
+(() => {
+  const r = Runner.getInstance(), ctx = r.canvasCtx;
+  const b64 = (u8) => { let s = ''; for (let o = 0; o < u8.length; o += 8192)
+    s += String.fromCharCode.apply(null, u8.subarray(o, o + 8192)); return btoa(s); };
+  const bits = (x, y, w, h) => {
+    const px = new Uint32Array(ctx.getImageData(x, y, w, h).data.buffer), n = (w * h) >> 3;
+    const out = new Uint8Array(n);
+    for (let o = 0, i = 0; o < n; o++, i += 8) out[o] = ((px[i] >>> 31) << 7) |
+      ((px[i + 1] >>> 31) << 6) | ((px[i + 2] >>> 31) << 5) | ((px[i + 3] >>> 31) << 4) |
+      ((px[i + 4] >>> 31) << 3) | ((px[i + 5] >>> 31) << 2) | ((px[i + 6] >>> 31) << 1) | (px[i + 7] >>> 31);
+    return out;
+  };
+  const alpha = (x, y, w, h) => {
+    const px = ctx.getImageData(x, y, w, h).data, out = new Uint8Array(w * h);
+    for (let o = 0, i = 3; o < out.length; o++, i += 4) out[o] = px[i];
+    return out;
+  };
+  window.__variant = {
+    state_only: () => null,
+    full_canvas_dense_bits: () => b64(bits(0, 0, 600, 150)),
+    play_area_dense_bits: () => b64(bits(40, 0, 560, 140)),
+    play_area_sparse_bits: () => __dino.frame(),
+    play_area_alpha_bytes: () => b64(alpha(40, 0, 560, 140)),
+    full_canvas_png: () => r.canvas.toDataURL('image/png'),
+  };
+  return true;
+})()
+"""
+
+
+def _variant_decoders():
+    import cv2
+
+    from actor.browser import unpack_frame
+    from actor.preprocess import PLAY_REGION, preprocess
+
+    def dense(h, w, origin):
+        def f(s):
+            bits = np.unpackbits(np.frombuffer(base64.b64decode(s), np.uint8)).reshape(h, w)
+            return preprocess(bits * np.uint8(255), origin)
+        return f
+
+    def png(s):
+        raw = np.frombuffer(base64.b64decode(s.split(",", 1)[1]), np.uint8)
+        return preprocess(cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)[..., 3])
+
+    x, y, w, h = PLAY_REGION
+    return {
+        "state_only": lambda s: None,
+        "full_canvas_dense_bits": dense(150, 600, (0, 0)),
+        "play_area_dense_bits": dense(h, w, (x, y)),
+        "play_area_sparse_bits": lambda s: preprocess(unpack_frame(s, h, w), (x, y)),
+        "play_area_alpha_bytes": lambda s: preprocess(
+            np.frombuffer(base64.b64decode(s), np.uint8).reshape(h, w), (x, y)),
+        "full_canvas_png": png,
+    }
+
+
+def variants(rounds: int, seconds: float, k: int = 4) -> dict:
+    """obs/s of each variant of what the page returns, and with the canvas on the page."""
+    from actor.browser import DinoBrowser
+    from actor.preprocess import PLAY_REGION
+
+    decoders = _variant_decoders()
+    out: dict[str, list[float]] = {}
+    browser = DinoBrowser(region=PLAY_REGION)
+    try:
+        browser._eval(_VARIANT_JS)
+        for attached in (False, True):
+            if attached:  # as the game has it: on the page, composited every frame
+                browser._eval("(Runner.getInstance().containerEl.appendChild("
+                              "Runner.getInstance().canvas), true)")
+            names = list(decoders) if not attached else ["play_area_sparse_bits",
+                                                         "full_canvas_dense_bits"]
+            for _ in range(rounds):
+                for name in names:
+                    decode = decoders[name]
+                    expression = (f"[__dino.step(%d, {k}, false), __variant.{name}()]")
+                    browser.reset(1)
+                    n, start = 0, time.perf_counter()
+                    while n % 16 or time.perf_counter() - start < seconds:
+                        state, frame = browser._eval(expression % (1 if n % 15 == 0 else 0))
+                        decode(frame)
+                        n += 1
+                        if state[0]:
+                            browser.reset(1)
+                    label = name + ("_canvas_on_page" if attached else "")
+                    out.setdefault(label, []).append(n / (time.perf_counter() - start))
+    finally:
+        browser.close()
+    return {name: {"median": median(v), "rounds": [round(x, 1) for x in v]} for name, v in out.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dino bench env", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ks", default="1,4", help="frames per step to measure (default 1,4)")
+    parser.add_argument("--transports", default=",".join(TRANSPORTS),
+                        help="websocket and/or selenium (default both)")
+    parser.add_argument("--rounds", type=int, default=3, help="runs per figure (default 3)")
+    parser.add_argument("--seconds", type=float, default=4.0, help="seconds per run (default 4)")
+    parser.add_argument("--no-parallel", action="store_true", help="skip the two-browser runs")
+    parser.add_argument("--no-actor-loop", action="store_true", help="skip the actor loop")
+    parser.add_argument("--variants", action="store_true",
+                        help="also compare what the page could return per step")
+    a = parser.parse_args(argv)
+    ks = [int(k) for k in a.ks.split(",")]
+    transports = [t for t in a.transports.split(",") if t]
+    if any(t not in TRANSPORTS for t in transports) or any(k < 1 for k in ks) or a.rounds < 1:
+        parser.error(f"--transports takes {', '.join(TRANSPORTS)}; --ks and --rounds are >= 1")
+    figures: dict = {"bench": "env", "seconds": a.seconds, "rounds": a.rounds, "obs_per_s": {}}
+    for transport in transports:
+        one = obs_per_s(transport, ks, a.rounds, a.seconds, 1)
+        figures["obs_per_s"][transport] = {k: {"one_browser": v} for k, v in one.items()}
+        for k, v in one.items():
+            print(f"{transport} {k}: one browser {v['median']} obs/s {v['rounds']}", flush=True)
+        if not a.no_parallel:
+            two = obs_per_s(transport, ks, a.rounds, a.seconds, 2)
+            for k, v in two.items():
+                figures["obs_per_s"][transport][k]["two_browsers"] = v
+                print(f"{transport} {k}: two browsers {v['median']} obs/s {v['rounds']}", flush=True)
+    if not a.no_actor_loop:
+        loop = actor_loop_steps_per_s(a.rounds, a.seconds)
+        figures["actor_loop_steps_per_s"] = loop
+        print(f"actor loop: {loop['median']} steps/s {loop['rounds']}", flush=True)
+    if a.variants:
+        figures["variants_obs_per_s"] = v = variants(a.rounds, a.seconds)
+        for name, fig in v.items():
+            print(f"variant {name}: {fig['median']} obs/s {fig['rounds']}", flush=True)
+    emit(figures)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
