@@ -7,7 +7,6 @@ import socket
 import threading
 import time
 import zlib
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -17,36 +16,12 @@ from proto.keys import Keys
 from proto.messages import (FRAME_H, FRAME_W, ActorStatus, Credit, CreditRequest, Episode,
                             Progress, TransitionChunk, WireError, Weights, decode, encode)
 from proto.network import QNetwork, WeightsMismatch, load_weights
-from proto.transport import (DEFAULT_ROUTER, Rejections, defended, open_client,
-                             reliable_publisher, status_publisher)
+from proto.transport import Rejections, defended, open_client, reliable_publisher, status_publisher
 
 from .env import ChromeDinoEnv
+from .settings import ActorSettings
 
 log = logging.getLogger("actor")
-
-
-@dataclass
-class ActorSettings:
-    router: str = DEFAULT_ROUTER
-    """Zenoh router endpoint to connect to."""
-    run: str = "dino"
-    """Run id: namespaces every key of this run."""
-    id: str = ""
-    """Actor id, unique in the run (default: <hostname>-<pid>)."""
-    frame_skip: int = 4
-    """Game frames per action."""
-    n_actions: int = 2
-    """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
-    chunk_steps: int = 32
-    """Steps per published chunk (an episode's end flushes the chunk early)."""
-    epsilon: float = 0.1
-    """Epsilon used until the learner's first progress message arrives."""
-    max_steps: int = 0
-    """Truncate episodes after this many steps (0: no cap)."""
-    seed: int = -1
-    """Seed of the game and of exploration (-1: derived from the actor id)."""
-    transport: str = "websocket"
-    """How steps reach the browser: websocket (DevTools, fast) or selenium (execute_script)."""
 
 
 class _Chunk:

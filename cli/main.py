@@ -13,7 +13,7 @@ from proto.transport import DEFAULT_ROUTER, RouterUnreachable
 
 from .settings import add_settings, settings_from
 
-BENCHES = ("learner",)
+BENCHES = ("learner", "replay")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -37,33 +37,55 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
-def _parser() -> argparse.ArgumentParser:
-    from actor.service import ActorSettings
-    from learner.settings import ALGOS, DEVICES, LOSSES, LearnerSettings
-    from replay.service import ReplaySettings
+COMMANDS = {
+    "up": "run router, replay, learner and N actors on this machine",
+    "router": "run a Zenoh router",
+    "replay": "run the replay service",
+    "learner": "run the learner",
+    "actor": "run one actor (a headless Chromium)",
+    "bench": "run a benchmark; it prints a final JSON line",
+}
 
-    from .up import UpSettings
 
+def _add_options(command: str, parser: argparse.ArgumentParser) -> None:
+    """The flags of one command; imported only when that command runs (services stay lean)."""
+    if command == "up":
+        from learner.settings import ALGOS
+
+        from .up import UpSettings
+        add_settings(parser, UpSettings, choices={"algo": ALGOS})
+    elif command == "router":
+        parser.add_argument("--listen", default=os.environ.get("DINO_LISTEN", DEFAULT_ROUTER),
+                            help="endpoint to listen on (env DINO_LISTEN)")
+    elif command == "replay":
+        from replay.settings import ReplaySettings
+        add_settings(parser, ReplaySettings)
+    elif command == "learner":
+        from learner.settings import ALGOS, DEVICES, LOSSES, LearnerSettings
+        add_settings(parser, LearnerSettings,
+                     choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3)})
+    elif command == "actor":
+        from actor.settings import TRANSPORTS, ActorSettings
+        add_settings(parser, ActorSettings, choices={"transport": TRANSPORTS, "n_actions": (2, 3)})
+    elif command == "bench":
+        parser.add_argument("name", choices=BENCHES, help="what to measure")
+        parser.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own flags")
+
+
+def _parser(argv: list[str]) -> argparse.ArgumentParser:
     parser = OneLineParser(prog="dino", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    up = sub.add_parser("up", help="run router, replay, learner and N actors on this machine")
-    add_settings(up, UpSettings, choices={"algo": ALGOS})
-    router = sub.add_parser("router", help="run a Zenoh router")
-    router.add_argument("--listen", default=os.environ.get("DINO_LISTEN", DEFAULT_ROUTER),
-                        help="endpoint to listen on (env DINO_LISTEN)")
-    add_settings(sub.add_parser("replay", help="run the replay service"), ReplaySettings)
-    add_settings(sub.add_parser("learner", help="run the learner"), LearnerSettings,
-                 choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3)})
-    add_settings(sub.add_parser("actor", help="run one actor (a headless Chromium)"), ActorSettings,
-                 choices={"transport": ("websocket", "selenium"), "n_actions": (2, 3)})
-    bench = sub.add_parser("bench", help="run a benchmark; it prints a final JSON line")
-    bench.add_argument("name", choices=BENCHES, help="what to measure")
-    bench.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own flags")
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    for command, help_text in COMMANDS.items():
+        p = sub.add_parser(command, help=help_text)
+        if command == chosen:
+            _add_options(command, p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = _parser(argv)
     args = parser.parse_args(argv)
     if args.command == "up" and args.actors < 1:
         parser.error(f"argument --actors: expected 1 or more, got {args.actors}")
@@ -82,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
             from proto.transport import run_router
             run_router(args.listen, stop)
         elif args.command == "replay":
-            from replay.service import ReplaySettings, SnapshotError, run
+            from replay.service import SnapshotError, run
+            from replay.settings import ReplaySettings
             try:
                 run(settings_from(args, ReplaySettings), stop)
             except SnapshotError as exc:
@@ -99,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
         elif args.command == "actor":
             from actor.browser import BrowserMissing
-            from actor.service import ActorSettings, run
+            from actor.service import run
+            from actor.settings import ActorSettings
             try:
                 run(settings_from(args, ActorSettings), stop)
             except BrowserMissing as exc:

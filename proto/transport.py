@@ -24,6 +24,8 @@ def _base_config(mode: str) -> zenoh.Config:
     c.insert_json5("mode", json.dumps(mode))
     # Multicast scouting does not work on loopback and must stay off on shared hosts.
     c.insert_json5("scouting/multicast/enabled", "false")
+    # Zenoh's shared-memory pool (16 MB a process) buys nothing over TCP and counts as resident.
+    c.insert_json5("transport/shared_memory/enabled", "false")
     return c
 
 

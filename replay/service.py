@@ -1,10 +1,10 @@
 """The replay service: stores every actor's transitions and answers batch requests."""
 from __future__ import annotations
 
+import ctypes
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,44 +13,15 @@ import zenoh
 from proto.keys import Keys
 from proto.messages import (Credit, CreditRequest, PriorityUpdate, ReplayStats, SampleRequest,
                             TransitionChunk, WireError, decode, encode)
-from proto.transport import DEFAULT_ROUTER, MSGPACK, Rejections, defended, open_client, status_publisher
+from proto.transport import MSGPACK, Rejections, defended, open_client, status_publisher
 
 from .rate_limiter import SampleToInsertRatio
+from .settings import ReplaySettings
 from .storage import FrameRing, empty_batch
 
 log = logging.getLogger("replay")
 
 SNAPSHOT_FILE = "replay.npz"
-
-
-@dataclass
-class ReplaySettings:
-    router: str = DEFAULT_ROUTER
-    """Zenoh router endpoint to connect to."""
-    run: str = "dino"
-    """Run id: namespaces every key of this run, and names runs/<run>/replay/."""
-    runs_dir: str = "runs"
-    """Folder under which runs/<run>/replay/replay.npz snapshots are written."""
-    capacity: int = 50_000
-    """Transitions kept; the oldest are evicted first."""
-    min_size: int = 1_000
-    """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
-    samples_per_insert: float = 2.0
-    """Transitions sampled per transition inserted, kept by slowing whichever side is ahead (0: off; the paper's setting is 16)."""
-    rate_tolerance: float = 2_000.0
-    """How many inserts' worth of samples either side may run ahead before it waits."""
-    prioritized: bool = False
-    """Sample in proportion to priority ** alpha (priorities sent by the learner) instead of uniformly."""
-    alpha: float = 0.6
-    """Priority exponent of prioritized sampling (0: uniform)."""
-    snapshot_interval_s: float = 600.0
-    """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
-    resume: bool = False
-    """Reload runs/<run>/replay/replay.npz at start."""
-    seed: int = 0
-    """Seed of the sampler."""
-    stats_interval_s: float = 1.0
-    """Seconds between two published stats messages."""
 
 
 class _ActorStream:
@@ -193,6 +164,19 @@ def _queryable(replay: Replay, kind, answer):
     return callback
 
 
+def _release_free_memory() -> None:
+    """Hand freed heap back to the OS: payloads decoded on Zenoh's threads leave glibc
+    arenas holding tens of MB that would otherwise count as resident forever."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+try:
+    _LIBC = ctypes.CDLL("libc.so.6")
+except OSError:  # not glibc
+    _LIBC = None
+
+
 def run(settings: ReplaySettings, stop: threading.Event) -> None:
     keys = Keys(settings.run)
     replay = Replay(settings)
@@ -222,6 +206,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
         next_snapshot = time.monotonic() + settings.snapshot_interval_s
         while not stop.wait(settings.stats_interval_s):
             stats_pub.put(encode(replay.stats()))
+            _release_free_memory()
             if settings.snapshot_interval_s > 0 and time.monotonic() >= next_snapshot:
                 replay.save(snapshot)
                 next_snapshot = time.monotonic() + settings.snapshot_interval_s

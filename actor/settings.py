@@ -1,0 +1,32 @@
+"""Every setting of an actor, in one typed object."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from proto.transport import DEFAULT_ROUTER
+
+TRANSPORTS = ("websocket", "selenium")
+
+
+@dataclass
+class ActorSettings:
+    router: str = DEFAULT_ROUTER
+    """Zenoh router endpoint to connect to."""
+    run: str = "dino"
+    """Run id: namespaces every key of this run."""
+    id: str = ""
+    """Actor id, unique in the run (default: <hostname>-<pid>)."""
+    frame_skip: int = 4
+    """Game frames per action."""
+    n_actions: int = 2
+    """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
+    chunk_steps: int = 32
+    """Steps per published chunk (an episode's end flushes the chunk early)."""
+    epsilon: float = 0.1
+    """Epsilon used until the learner's first progress message arrives."""
+    max_steps: int = 0
+    """Truncate episodes after this many steps (0: no cap)."""
+    seed: int = -1
+    """Seed of the game and of exploration (-1: derived from the actor id)."""
+    transport: str = "websocket"
+    """How steps reach the browser: websocket (DevTools, fast) or selenium (execute_script)."""

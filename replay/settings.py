@@ -1,0 +1,36 @@
+"""Every setting of the replay service, in one typed object."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from proto.transport import DEFAULT_ROUTER
+
+
+@dataclass
+class ReplaySettings:
+    router: str = DEFAULT_ROUTER
+    """Zenoh router endpoint to connect to."""
+    run: str = "dino"
+    """Run id: namespaces every key of this run, and names runs/<run>/replay/."""
+    runs_dir: str = "runs"
+    """Folder under which runs/<run>/replay/replay.npz snapshots are written."""
+    capacity: int = 50_000
+    """Transitions kept; the oldest are evicted first."""
+    min_size: int = 1_000
+    """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
+    samples_per_insert: float = 2.0
+    """Transitions sampled per transition inserted, kept by slowing whichever side is ahead (0: off; the paper's setting is 16)."""
+    rate_tolerance: float = 2_000.0
+    """How many inserts' worth of samples either side may run ahead before it waits."""
+    prioritized: bool = False
+    """Sample in proportion to priority ** alpha (priorities sent by the learner) instead of uniformly."""
+    alpha: float = 0.6
+    """Priority exponent of prioritized sampling (0: uniform)."""
+    snapshot_interval_s: float = 600.0
+    """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
+    resume: bool = False
+    """Reload runs/<run>/replay/replay.npz at start."""
+    seed: int = 0
+    """Seed of the sampler."""
+    stats_interval_s: float = 1.0
+    """Seconds between two published stats messages."""
