@@ -119,6 +119,7 @@ class Monitor:
                 "replay_late_chunks": sum(a.get("out_of_order", 0) for a in acting.values()),
                 "replay_rejected": dict(replay.rejected) if replay else {},
                 "replay_rate_limited": dict(replay.rate_limited) if replay else {},
+                "replay_priorities_updated": replay.priorities_updated if replay else 0,
                 "episodes": self.episodes,
                 "score_mean10": sum(scores) / len(scores) if scores else None,
                 "score_max": self.score_max,

@@ -383,11 +383,12 @@ class ReplayStats:
     rejected: dict = field(default_factory=dict)  # reason -> count
     actors: dict = field(default_factory=dict)  # actor id -> {"chunks", "lost", ...: int}
     rate_limited: dict = field(default_factory=dict)  # "sample" / "insert" -> requests told to wait
+    priorities_updated: int = 0  # transitions whose priority the learner set
 
     def fields(self) -> dict:
         return {"size": self.size, "capacity": self.capacity, "inserted": self.inserted,
                 "sampled": self.sampled, "rejected": self.rejected, "actors": self.actors,
-                "rate_limited": self.rate_limited}
+                "rate_limited": self.rate_limited, "priorities_updated": self.priorities_updated}
 
     @classmethod
     def from_fields(cls, d: dict) -> "ReplayStats":
@@ -406,7 +407,7 @@ class ReplayStats:
                 raise WireError("bad_field_type", "actors")
         return cls(_int(d.get("size"), "size"), _int(d.get("capacity"), "capacity"),
                    _int(d.get("inserted"), "inserted"), _int(d.get("sampled"), "sampled"),
-                   rejected, actors, limited)
+                   rejected, actors, limited, _int(d.get("priorities_updated"), "priorities_updated"))
 
 
 @dataclass

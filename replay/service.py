@@ -84,6 +84,7 @@ class Replay:
         self.inserted = 0
         self.sampled = 0
         self.waits = {"sample": 0, "insert": 0}  # requests the rate limiter told to wait
+        self.priorities_updated = 0
         self._lock = threading.Lock()
 
     def insert(self, chunk: TransitionChunk, _where: str = "") -> None:
@@ -117,7 +118,7 @@ class Replay:
 
     def update_priorities(self, msg: PriorityUpdate, _where: str = "") -> None:
         with self._lock:
-            self.ring.update_priorities(msg.ids, msg.priorities)
+            self.priorities_updated += self.ring.update_priorities(msg.ids, msg.priorities)
 
     def stats(self) -> ReplayStats:
         with self._lock:
@@ -125,7 +126,8 @@ class Replay:
                                inserted=self.inserted, sampled=self.sampled,
                                rejected=self.rejections.snapshot(),
                                actors={k: s.as_dict() for k, s in self.streams.items()},
-                               rate_limited=dict(self.waits))
+                               rate_limited=dict(self.waits),
+                               priorities_updated=self.priorities_updated)
 
     def save(self, path: Path) -> None:
         with self._lock:

@@ -59,7 +59,7 @@ MESSAGES = {
     m.ReplayStats: st.builds(m.ReplayStats, u32, u32, u32, u32,
                              st.dictionaries(ids, u32, max_size=3),
                              st.dictionaries(ids, st.dictionaries(ids, u32, max_size=3), max_size=3),
-                             st.dictionaries(ids, u32, max_size=2)),
+                             st.dictionaries(ids, u32, max_size=2), u32),
     m.Weights: weights(),
 }
 

@@ -72,3 +72,30 @@ def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
                 "weights/policy_lag"):
         assert tag in scalars, tag
     assert "settings" in "".join(events.Tags()["tensors"]), "settings recorded as text"
+
+
+def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
+    run = "per"
+    common = ["--router", router_endpoint, "--run", run]
+    metrics = tmp_path / run / "metrics.jsonl"
+    procs = [dino("router", "--listen", router_endpoint),
+             dino("replay", *common, "--min-size", "100", "--prioritized", "--alpha", "0.6",
+                  "--samples-per-insert", "0", "--snapshot-interval-s", "0"),
+             dino("learner", *common, "--runs-dir", str(tmp_path), "--log-interval-s", "1",
+                  "--n-step", "3", "--algo", "ddqn", "--dueling", "--loss", "huber",
+                  "--max-grad-norm", "10")]
+    try:
+        with SyntheticActor(router_endpoint, run):
+            def trained():
+                rows = _rows(metrics)
+                return rows and rows[-1]["updates"] >= 30 and rows[-1]["replay_priorities_updated"] >= 16 * 20
+            assert wait_for(trained, 90), _rows(metrics)[-1:]
+        for proc in reversed(procs):
+            _stop(proc)
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    last = _rows(metrics)[-1]
+    assert last["loss"] is not None and last["loss"] == last["loss"], "a finite loss"
