@@ -57,7 +57,8 @@ class MetricsLog:
         log.info(
             "%.0fs window | env %.1f steps/s (%d total) | replay in %.1f/s size %d | "
             "updates %.1f/s (%d) | samples %.1f/s (%s per insert) | episodes %d score mean10 %s "
-            "max %d | eps %.4f | loss %s | weights v%d lag %s | actors %d",
+            "max %d | eps %.4f | loss %s | weights v%d lag %s | actors %d | "
+            "chunks lost %d dup %d late %d",
             window, row["env_steps_per_s"], row["env_steps"], row["transitions_per_s"],
             row["replay_size"], row["updates_per_s"], row["updates"], row["samples_per_s"],
             _fmt(row["samples_per_insert"], 2), row["episodes"], _fmt(row["score_mean10"]),

@@ -1,5 +1,6 @@
 """The whole loop, for real: Chromium actor -> Zenoh -> replay -> learner -> weights -> actor."""
 import json
+import re
 import signal
 import time
 
@@ -50,4 +51,6 @@ def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
                 "score_max", "epsilon", "loss", "weights_version", "actors_alive"):
         assert key in last, key
     assert last["episodes"] > 0 and last["score_max"] > 0
-    assert "learner INFO" in out and "steps/s" in out, "the learner log shows throughput"
+    assert "Logging error" not in out and "Traceback" not in out, out[-3000:]
+    lines = re.findall(r"^.*learner INFO .*window \| env [\d.]+ steps/s.*$", out, re.M)
+    assert len(lines) >= len(rows) - 1, "the learner log shows throughput every window"
