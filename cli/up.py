@@ -35,7 +35,7 @@ class UpSettings:
     """Transitions kept by the replay."""
     min_size: int = 1_000
     """Transitions stored before training starts (the paper's OBSERVATION)."""
-    samples_per_insert: float = 2.0
+    samples_per_insert: float = 1.0
     """Transitions sampled per transition inserted, held by back-pressure (0: off; the paper: 16)."""
     max_steps: int = 0
     """Truncate actor episodes after this many steps (0: no cap)."""
