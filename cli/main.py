@@ -13,7 +13,7 @@ from proto.transport import DEFAULT_ROUTER, RouterUnreachable
 
 from .settings import add_settings, settings_from
 
-BENCHES = ("learner", "replay")
+BENCHES = ("env", "learner", "replay")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -43,6 +43,7 @@ COMMANDS = {
     "replay": "run the replay service",
     "learner": "run the learner",
     "actor": "run one actor (a headless Chromium)",
+    "eval": "play seeded episodes with a policy (scripted, random, always-jump or a checkpoint)",
     "bench": "run a benchmark; it prints a final JSON line",
 }
 
@@ -68,8 +69,7 @@ def _add_options(command: str, parser: argparse.ArgumentParser) -> None:
         from actor.settings import TRANSPORTS, ActorSettings
         add_settings(parser, ActorSettings, choices={"transport": TRANSPORTS, "n_actions": (2, 3)})
     elif command == "bench":
-        parser.add_argument("name", choices=BENCHES, help="what to measure")
-        parser.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's own flags")
+        parser.add_argument("name", choices=BENCHES, help="what to measure (then its own flags)")
 
 
 def _parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -85,15 +85,19 @@ def _parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    # These two parse their own flags (and their own --help).
+    if argv[:1] == ["eval"]:
+        from actor.evaluate import main as evaluate
+        return evaluate(argv[1:])
+    if argv[:1] == ["bench"] and argv[1:2] and argv[1] in BENCHES:
+        import importlib
+        return importlib.import_module(f"bench.{argv[1]}").main(argv[2:])
     parser = _parser(argv)
     args = parser.parse_args(argv)
     if args.command == "up" and args.actors < 1:
         parser.error(f"argument --actors: expected 1 or more, got {args.actors}")
     if args.command == "up" and args.resume and not args.run:
         parser.error("--resume needs --run RUN_ID, the run to continue")
-    if args.command == "bench":
-        import importlib
-        return importlib.import_module(f"bench.{args.name}").main(args.args)
     _setup_logging(args.command)
     stop = _stop_on_signals()
     try:
