@@ -42,6 +42,11 @@ def _array(raw: Any, dtype: str, count: int, name: str) -> np.ndarray:
     return np.frombuffer(raw, dtype=dt)
 
 
+def _raw(a: np.ndarray, dtype) -> bytes:
+    """The little-endian, row-major bytes of an array, as they travel."""
+    return np.ascontiguousarray(a, dtype).tobytes()
+
+
 def _ident(raw: Any, name: str) -> str:
     if not isinstance(raw, str) or not raw or len(raw) > MAX_ID_LEN or "/" in raw:
         raise WireError("bad_field_type", name)
@@ -90,12 +95,12 @@ class TransitionChunk:
         return {
             "actor": self.actor, "seq": self.seq, "policy_version": self.policy_version,
             "n": len(self),
-            "frames": np.ascontiguousarray(self.frames, np.uint8).tobytes(),
-            "first": np.ascontiguousarray(self.first, np.uint8).tobytes(),
-            "actions": np.ascontiguousarray(self.actions, np.uint8).tobytes(),
-            "rewards": np.ascontiguousarray(self.rewards, np.float32).tobytes(),
-            "terminals": np.ascontiguousarray(self.terminals, np.uint8).tobytes(),
-            "epsilons": np.ascontiguousarray(self.epsilons, np.float32).tobytes(),
+            "frames": _raw(self.frames, np.uint8),
+            "first": _raw(self.first, np.uint8),
+            "actions": _raw(self.actions, np.uint8),
+            "rewards": _raw(self.rewards, np.float32),
+            "terminals": _raw(self.terminals, np.uint8),
+            "epsilons": _raw(self.epsilons, np.float32),
         }
 
     @classmethod
@@ -259,17 +264,15 @@ class Batch:
         return self.rewards.shape[1]
 
     def fields(self) -> dict:
-        def raw(a, dtype):
-            return np.ascontiguousarray(a, dtype).tobytes()
         return {
             "n": len(self), "n_step": self.n_step, "size": self.size,
             "prioritized": self.prioritized, "status": self.status,
-            "frames": raw(self.frames, np.uint8), "actions": raw(self.actions, np.uint8),
-            "rewards": raw(self.rewards, "<f4"), "steps": raw(self.steps, np.uint8),
-            "terminals": raw(self.terminals, np.uint8),
-            "next_actions": raw(self.next_actions, np.uint8),
-            "next_epsilons": raw(self.next_epsilons, "<f4"), "ids": raw(self.ids, "<i8"),
-            "probs": raw(self.probs, "<f4"),
+            "frames": _raw(self.frames, np.uint8), "actions": _raw(self.actions, np.uint8),
+            "rewards": _raw(self.rewards, "<f4"), "steps": _raw(self.steps, np.uint8),
+            "terminals": _raw(self.terminals, np.uint8),
+            "next_actions": _raw(self.next_actions, np.uint8),
+            "next_epsilons": _raw(self.next_epsilons, "<f4"), "ids": _raw(self.ids, "<i8"),
+            "probs": _raw(self.probs, "<f4"),
         }
 
     @classmethod
@@ -311,8 +314,8 @@ class PriorityUpdate:
     priorities: np.ndarray  # (n,) float32, >= 0
 
     def fields(self) -> dict:
-        return {"n": len(self.ids), "ids": np.ascontiguousarray(self.ids, "<i8").tobytes(),
-                "priorities": np.ascontiguousarray(self.priorities, "<f4").tobytes()}
+        return {"n": len(self.ids), "ids": _raw(self.ids, "<i8"),
+                "priorities": _raw(self.priorities, "<f4")}
 
     @classmethod
     def from_fields(cls, d: dict) -> "PriorityUpdate":
