@@ -113,7 +113,9 @@ class ChromeDinoEnv(gym.Env):
         return self._obs, dict(self._info)
 
     def step(self, action):
-        if not self.action_space.contains(action):
+        # The plain int check first: Discrete.contains costs ~30 us, a tenth of a step.
+        if not (isinstance(action, (int, np.integer)) and 0 <= action < self.n_actions) \
+                and not self.action_space.contains(action):
             raise ValueError(f"action {action!r} is not in {self.action_space}")
         try:
             state = self.browser.step(int(action), self.frame_skip)
