@@ -1,0 +1,30 @@
+"""Print the dependencies in ./pyproject.toml, one per line, for pip -r.
+
+    requirements.py                  every dependency
+    requirements.py NAME...          only the named ones (the router's small set)
+    requirements.py --cpu-torch      only torch, pinned to its CPU build (version +cpu)
+"""
+import re
+import sys
+import tomllib
+
+with open("pyproject.toml", "rb") as f:  # the project's, in the current folder
+    deps = tomllib.load(f)["project"]["dependencies"]
+
+
+def name(req: str) -> str:
+    return re.split(r"[<>=!~ \[;]", req, maxsplit=1)[0].lower()
+
+
+args = sys.argv[1:]
+if args == ["--cpu-torch"]:
+    torch = next(d for d in deps if name(d) == "torch")
+    if "==" not in torch:
+        sys.exit(f"requirements.py: torch must be pinned with == in pyproject.toml, got {torch!r}")
+    print(torch.replace(" ", "") + "+cpu")
+else:
+    wanted = {a.lower() for a in args}
+    missing = wanted - {name(d) for d in deps}
+    if missing:
+        sys.exit(f"requirements.py: not dependencies of the project: {sorted(missing)}")
+    print("\n".join(d for d in deps if not wanted or name(d) in wanted))
