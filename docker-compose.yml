@@ -1,0 +1,130 @@
+# dino as containers: a Zenoh router, the replay, the learner and N actors.
+#   docker compose up -d                      train with the defaults below (1 actor)
+#   docker compose up -d --scale actor=3      3 actors (or DINO_ACTORS=3 docker compose up -d)
+#   docker compose logs -f learner            the learner's throughput lines
+#   docker compose down                       stop; the runs volume (metrics, checkpoints,
+#                                             replay snapshots) stays for the next `up`
+# Every setting is an environment variable with a default: set it in the shell or in .env.
+# The main ones have their default written below; every other flag of a service (`dino
+# learner --help`, ...) is read from the DINO_<FLAG> variable listed under that service when
+# it is set, and keeps the service's own default when not. DINO_RESUME=true continues the
+# run from the checkpoint and replay snapshot on the runs volume.
+name: ${DINO_PROJECT:-dino}
+
+x-build: &build
+  context: .
+  dockerfile: docker/Dockerfile
+  args:
+    # The PyTorch CPU wheel index; "" when docker/local/ holds the wheel (docker/local-context.sh).
+    TORCH_INDEX: ${DINO_TORCH_INDEX-https://download.pytorch.org/whl/cpu}
+
+x-service: &service
+  restart: ${DINO_RESTART:-unless-stopped}
+  depends_on: [router]  # start order only: every client waits for the router by itself
+  stop_grace_period: 15s
+  healthcheck: &healthcheck
+    test: ["CMD", "dino-healthcheck", "connected", "7447"]
+    interval: 30s
+    timeout: 5s
+    retries: 3
+    start_period: 60s
+
+services:
+  router:
+    build: {<<: *build, target: router}
+    image: ${DINO_IMAGE_PREFIX:-dino/}router:${DINO_TAG:-latest}
+    restart: ${DINO_RESTART:-unless-stopped}
+    environment:
+      - DINO_LISTEN=tcp/0.0.0.0:7447
+      - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
+    ports:
+      # Actors on other machines connect here: set DINO_ROUTER_BIND=0.0.0.0 (and open the port).
+      - "${DINO_ROUTER_BIND:-127.0.0.1}:${DINO_ROUTER_PORT:-7447}:7447"
+    healthcheck:
+      <<: *healthcheck
+      test: ["CMD", "dino-healthcheck", "listening", "7447"]
+      start_period: 20s
+
+  replay:
+    <<: *service
+    build: {<<: *build, target: replay}
+    image: ${DINO_IMAGE_PREFIX:-dino/}replay:${DINO_TAG:-latest}
+    environment:
+      - DINO_ROUTER=tcp/router:7447
+      - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_RUNS_DIR=/data/runs
+      - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
+      - DINO_CAPACITY=${DINO_CAPACITY:-50000}
+      - DINO_MIN_SIZE=${DINO_MIN_SIZE:-1000}
+      - DINO_SAMPLES_PER_INSERT
+      - DINO_RATE_TOLERANCE
+      - DINO_PRIORITIZED
+      - DINO_ALPHA
+      - DINO_SNAPSHOT_INTERVAL_S
+      - DINO_RESUME
+      - DINO_STATS_INTERVAL_S
+      - DINO_ROUTER_TIMEOUT_S
+    volumes:
+      - runs:/data/runs
+
+  learner:
+    <<: *service
+    build: {<<: *build, target: learner}
+    image: ${DINO_IMAGE_PREFIX:-dino/}learner:${DINO_TAG:-latest}
+    environment:
+      - DINO_ROUTER=tcp/router:7447
+      - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_RUNS_DIR=/data/runs
+      - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
+      - DINO_ALGO=${DINO_ALGO:-dqn}
+      - DINO_LOG_INTERVAL_S=${DINO_LOG_INTERVAL_S:-10}
+      - DINO_DUELING
+      - DINO_N_ACTIONS
+      - DINO_BATCH_SIZE
+      - DINO_LR
+      - DINO_GAMMA
+      - DINO_N_STEP
+      - DINO_BETA
+      - DINO_PRIORITY_EPS
+      - DINO_LOSS
+      - DINO_MAX_GRAD_NORM
+      - DINO_TARGET_SYNC
+      - DINO_EPSILON_START
+      - DINO_EPSILON_FINAL
+      - DINO_EXPLORE_STEPS
+      - DINO_WEIGHTS_EVERY
+      - DINO_PREFETCH
+      - DINO_CHECKPOINT_EVERY
+      - DINO_RESUME
+      - DINO_DEVICE
+      - DINO_TORCH_THREADS
+      - DINO_ROUTER_TIMEOUT_S
+    volumes:
+      - runs:/data/runs
+
+  actor:
+    <<: *service
+    build: {<<: *build, target: actor}
+    image: ${DINO_IMAGE_PREFIX:-dino/}actor:${DINO_TAG:-latest}
+    # Each replica is one headless Chromium, about one core. `--scale actor=N` overrides this.
+    deploy:
+      replicas: ${DINO_ACTORS:-1}
+    # No DINO_ID: each replica's id is <container hostname>-<pid>, unique in the run.
+    environment:
+      - DINO_ROUTER=tcp/router:7447
+      - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
+      - DINO_MAX_STEPS=${DINO_MAX_STEPS:-0}
+      - DINO_N_ACTIONS
+      - DINO_FRAME_SKIP
+      - DINO_CHUNK_STEPS
+      - DINO_EPSILON
+      - DINO_TRANSPORT
+      - DINO_ROUTER_TIMEOUT_S
+    healthcheck:
+      <<: *healthcheck
+      test: ["CMD", "dino-healthcheck", "connected", "7447", "process", "chromium"]
+      start_period: 90s
+
+volumes:
+  runs:
