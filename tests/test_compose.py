@@ -1,0 +1,211 @@
+"""docker compose, for real: the images built here, the stack up with 2 actors, scaled to 3
+with a flag, read from the learner's log, down and up again on the same volume.
+
+No Docker engine is needed: podman serves the Docker API that Compose talks to, and the
+Debian base image is made locally with debootstrap (scripts/setup-containers.sh installs
+both, docker/base-image.sh makes the image). Both are cached: a second run builds nothing.
+"""
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, free_port, wait_for
+
+pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="podman, apt and debootstrap need root")
+
+COMPOSE_FILE = ROOT / "docker-compose.yml"
+SERVICES = ("router", "replay", "learner", "actor")
+# "... | env 167.7 steps/s (2961 total) | ... | actors 2"
+THROUGHPUT = re.compile(r"env ([\d.]+) steps/s \((\d+) total\).*\| actors (\d+)")
+# Well above each image (docker/README.md); the CUDA build of torch alone is several GB.
+MAX_IMAGE_MB = {"router": 500, "replay": 2000, "learner": 2000, "actor": 2700}
+
+
+def _run(cmd, env=None, timeout=900, check=True, log: Path | None = None):
+    out = subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env, text=True, timeout=timeout,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    if log is not None:
+        with log.open("a") as f:
+            f.write(f"$ {' '.join(map(str, cmd))}\n{out.stdout}\n")
+    if check and out.returncode != 0:
+        pytest.fail(f"{' '.join(map(str, cmd))} exited with {out.returncode}:\n{out.stdout[-4000:]}")
+    return out
+
+
+@pytest.fixture(scope="module")
+def tools() -> Path:
+    """Podman, Compose and hadolint, installed by scripts/setup-containers.sh if missing."""
+    out = _run(["bash", "scripts/setup-containers.sh"], timeout=900)
+    return Path(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def engine(tools, tmp_path_factory):
+    """Environment for Compose: podman's Docker API on a socket of this test module only."""
+    _run(["bash", "docker/base-image.sh"], timeout=600)
+    folder = tmp_path_factory.mktemp("podman")
+    sock = folder / "podman.sock"
+    with (folder / "service.log").open("w") as log:
+        service = subprocess.Popen(["podman", "system", "service", "--time=0", f"unix://{sock}"],
+                                   stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        if not wait_for(sock.exists, timeout_s=30, every_s=0.2):
+            pytest.fail(f"podman's API did not start: {(folder / 'service.log').read_text()}")
+        yield {**os.environ, "DOCKER_HOST": f"unix://{sock}"}
+    finally:
+        service.send_signal(signal.SIGTERM)
+        try:
+            service.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            service.kill()
+            service.wait()
+
+
+def test_compose_file_is_valid(tools):
+    _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "-q"])
+    env = {**os.environ, "DINO_ACTORS": "3"}
+    out = _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format", "json"], env=env)
+    config = json.loads(out.stdout)
+    services = config["services"]
+    assert set(services) == set(SERVICES)
+    assert services["actor"]["deploy"]["replicas"] == 3, "DINO_ACTORS scales the actors"
+    for name, svc in services.items():
+        assert svc.get("healthcheck", {}).get("test"), f"{name} has no healthcheck"
+        for dep in (svc.get("depends_on") or {}).values():
+            assert dep["condition"] != "service_healthy", f"{name}'s start-up waits on a healthcheck"
+        assert "DINO_ID" not in svc["environment"], "replicas need distinct ids"
+    for name in ("replay", "learner"):
+        mounts = {v["target"]: v for v in services[name]["volumes"]}
+        assert mounts["/data/runs"]["type"] == "volume", f"{name}'s runs are on a named volume"
+        assert services[name]["environment"]["DINO_RUNS_DIR"] == "/data/runs"
+    for name in ("replay", "learner", "actor"):
+        assert services[name]["environment"]["DINO_ROUTER"] == "tcp/router:7447"
+        assert services[name]["environment"]["DINO_RUN"], "a fixed run id: down/up continues it"
+
+
+def test_dockerfiles_pass_hadolint(tools):
+    dockerfiles = sorted((ROOT / "docker").rglob("Dockerfile*"))
+    assert dockerfiles
+    for path in dockerfiles:
+        _run([tools / "hadolint", path])
+
+
+def _throughput(log_text: str) -> list[tuple[float, int, int]]:
+    """(env steps/s, env steps total, actors alive) of every learner log line."""
+    return [(float(m[1]), int(m[2]), int(m[3])) for m in THROUGHPUT.finditer(log_text)]
+
+
+def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
+    project = f"dinotest{os.getpid()}"
+    env = {**engine, "DINO_PROJECT": project, "DINO_ROUTER_PORT": str(free_port()),
+           "DINO_LOG_INTERVAL_S": "3", "DINO_MIN_SIZE": "300", "DINO_RESTART": "no",
+           "DINO_TORCH_INDEX": "", "DINO_ACTORS": "2", "COMPOSE_PARALLEL_LIMIT": "1"}
+    transcript = tmp_path / "compose.log"
+
+    def compose(*args, check=True, timeout=300):
+        return _run([tools / "docker-compose", "-f", COMPOSE_FILE, *args], env=env,
+                    timeout=timeout, check=check, log=transcript)
+
+    def learner_lines():
+        return _throughput(compose("logs", "--no-color", "learner").stdout)
+
+    def containers(service):
+        return compose("ps", "-q", service).stdout.split()
+
+    # Build. A cached build reads no torch wheel; only a build that must install torch gets
+    # this machine's CPU wheel through the build context (and no PyTorch index).
+    _run(["bash", "docker/local-context.sh"])
+    if compose("build", check=False, timeout=1500).returncode != 0:
+        _run(["bash", "docker/local-context.sh", "--wheel"])
+        try:
+            compose("build", timeout=1500)
+        finally:
+            _run(["bash", "docker/local-context.sh", "--no-wheel"])
+    _check_images(tools, env)
+
+    try:
+        compose("up", "-d", "--no-build")
+        # Two actors (DINO_ACTORS=2) find the router by its service name and step.
+        lines = wait_for(lambda: [ln for ln in learner_lines() if ln[2] == 2 and ln[1] > 0],
+                         timeout_s=180, every_s=2)
+        assert lines, f"the learner never saw 2 stepping actors:\n{compose('logs', '--no-color').stdout[-5000:]}"
+        learner_id = containers("learner")
+
+        # A third joins the running run: --scale adds it, nothing else is recreated. (With
+        # podman's API Compose would otherwise recreate every container: podman reports a
+        # network's name where Compose expects its id. Docker needs no --no-recreate.)
+        compose("up", "-d", "--no-build", "--no-recreate", "--scale", "actor=3")
+        assert len(containers("actor")) == 3
+        assert containers("learner") == learner_id, "scaling recreated the learner"
+
+        def three_and_growing():
+            rows = [ln for ln in learner_lines() if ln[2] == 3]
+            return rows if len(rows) >= 2 and rows[-1][1] > rows[0][1] and rows[-1][0] > 0 else None
+        rows = wait_for(three_and_growing, timeout_s=180, every_s=2)
+        assert rows, f"3 actors, env steps growing: {learner_lines()[-10:]}"
+
+        for cid in compose("ps", "-q").stdout.split():
+            health = _run(["podman", "healthcheck", "run", cid], check=False)
+            assert health.returncode == 0, f"unhealthy container {cid}: {health.stdout}"
+
+        compose("down", "--timeout", "15")
+        assert not compose("ps", "-q", "-a").stdout.split(), "down left containers"
+        volume = Path(_run(["podman", "volume", "inspect", "--format", "{{.Mountpoint}}",
+                            f"{project}_runs"]).stdout.strip())
+        metrics = volume / "dino" / "metrics.jsonl"
+        kept = metrics.read_text().splitlines()
+        assert len(kept) >= 4 and json.loads(kept[-1])["env_steps"] > 0
+
+        # Up again on the same volume: the learner resumes the run and appends to its metrics.
+        env["DINO_RESUME"] = "true"
+        compose("up", "-d", "--no-build", "router", "learner")
+        grown = wait_for(lambda: len(metrics.read_text().splitlines()) > len(kept) + 1,
+                         timeout_s=90, every_s=2)
+        assert grown, f"no new metrics after up:\n{compose('logs', '--no-color', 'learner').stdout[-3000:]}"
+        rows = metrics.read_text().splitlines()
+        assert rows[:len(kept)] == kept
+        before, after = json.loads(kept[-1]), json.loads(rows[-1])
+        assert after["updates"] >= before["updates"] > 0, "the checkpoint's updates were lost"
+        assert after["weights_version"] >= before["weights_version"]
+        assert containers("learner"), "the resumed learner exited"
+    finally:
+        compose("down", "-v", "--timeout", "15", check=False)
+        leftover = _run(["podman", "ps", "-aq", "--filter", f"label=com.docker.compose.project={project}"],
+                        check=False).stdout.split()
+        if leftover:
+            _run(["podman", "rm", "-f", "-t", "5", *leftover], check=False)
+        assert not leftover, "containers were left behind"
+
+
+def _check_images(tools, env) -> None:
+    """Non-root, no pip, no apt lists, torch's CPU build, and sizes below their ceilings."""
+    config = json.loads(_run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format",
+                              "json"], env=env).stdout)
+    sizes = {}
+    for name in SERVICES:
+        image = config["services"][name]["image"]
+        info = json.loads(_run(["podman", "image", "inspect", image]).stdout)[0]
+        sizes[name] = round(info["Size"] / 1e6)
+        assert info["Config"]["User"] == "10001:10001", f"{name} runs as root"
+        probe = ("test -z \"$(find /var/lib/apt/lists /var/cache/apt -type f ! -name lock)\""
+                 " || echo found:apt-caches; "
+                 "ls /opt/dino/bin | grep -q ^pip && echo found:pip; "
+                 "test -d /root/.cache/pip -o -d /home/dino/.cache/pip && echo found:pip-cache; "
+                 "for t in gcc cc make; do command -v $t >/dev/null && echo found:$t; done; "
+                 "python3 -c 'import sys; assert sys.version_info[:2] == (3, 11)' || echo found:python")
+        if name != "router":
+            probe += ("; python3 -c 'import torch, sys; sys.exit(torch.version.cuda is not None "
+                      "or not torch.__version__.endswith(\"+cpu\"))' || echo found:cuda-torch")
+        out = _run(["podman", "run", "--rm", "--no-healthcheck", "--entrypoint", "/bin/sh", image,
+                    "-c", probe])
+        found = [w for w in out.stdout.split() if w.startswith("found:")]
+        assert not found, f"{name}: {found}"
+    print(f"image sizes (MB): {sizes}")
+    for name, mb in sizes.items():
+        assert mb < MAX_IMAGE_MB[name], f"{name} is {mb} MB"
