@@ -1,0 +1,171 @@
+"""Two hosts without containers: router, replay and learner in one network namespace, two
+actors in another, joined by a veth pair. Transitions must cross the link to the replay and
+trained weights must cross it back to both actors."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT, wait_for
+
+pytestmark = [
+    pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root"),
+    pytest.mark.skipif(shutil.which("ip") is None, reason="needs iproute2's ip"),
+]
+
+HOST_A, HOST_B = "10.200.0.1", "10.200.0.2"  # only inside the namespaces made here
+RUN = "netns"
+
+# Runs in namespace A beside the replay: writes the replay's newest stats to a file.
+STATS_WATCHER = r"""
+import json, os, signal, sys, threading
+from proto.keys import Keys
+from proto.messages import ReplayStats, decode
+from proto.transport import open_client
+run, router, out = sys.argv[1:4]
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
+def on_stats(sample):
+    msg = decode(sample.payload.to_bytes(), ReplayStats)
+    with open(out + ".part", "w") as f:
+        json.dump({"inserted": msg.inserted, "actors": msg.actors}, f)
+    os.replace(out + ".part", out)
+with open_client(router) as session:
+    session.declare_subscriber(Keys(run).replay_stats, on_stats)
+    stop.wait(600)
+"""
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
+
+
+class Hosts:
+    """Namespaces A and B, joined by a veth pair: A is 10.200.0.1, B is 10.200.0.2."""
+
+    def __init__(self) -> None:
+        tag = f"{os.getpid() % 100000}"
+        self.a, self.b = f"dino-a-{tag}", f"dino-b-{tag}"
+        self.va, self.vb = f"dva{tag}", f"dvb{tag}"
+
+    def __enter__(self) -> "Hosts":
+        try:
+            _ip("netns", "add", self.a)
+            _ip("netns", "add", self.b)
+            _ip("link", "add", self.va, "type", "veth", "peer", "name", self.vb)
+            _ip("link", "set", self.va, "netns", self.a)
+            _ip("link", "set", self.vb, "netns", self.b)
+            _ip("-n", self.a, "addr", "add", f"{HOST_A}/24", "dev", self.va)
+            _ip("-n", self.b, "addr", "add", f"{HOST_B}/24", "dev", self.vb)
+            for ns, dev in ((self.a, self.va), (self.b, self.vb)):
+                _ip("-n", ns, "link", "set", "lo", "up")
+                _ip("-n", ns, "link", "set", dev, "up")
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        for ns in (self.a, self.b):  # the veth pair goes with them
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+class Procs:
+    """Processes started in a namespace, each in its own process group, output to files."""
+
+    def __init__(self, logs) -> None:
+        self.logs = logs
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, ns: str, *args: str) -> subprocess.Popen:
+        out = (self.logs / f"{name}.log").open("w")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *args], cwd=ROOT,
+                                env=env, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        out.close()
+        self.procs.append((name, proc))
+        return proc
+
+    def log(self, name: str) -> str:
+        return (self.logs / f"{name}.log").read_text(errors="replace")
+
+    def stop(self) -> None:
+        """SIGTERM (actors first, router last), then SIGKILL every group after 10 s."""
+        for _, proc in reversed(self.procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        for _, proc in reversed(self.procs):
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for _, proc in self.procs:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)  # chromedriver and Chromium with it
+            except ProcessLookupError:
+                pass
+            proc.wait()
+        wait_for(lambda: not self.left_behind(), timeout_s=10, every_s=0.2)
+
+    def left_behind(self) -> list[str]:
+        """Live processes of the groups started here (zombies are dead, awaiting a reaper)."""
+        groups = {str(p.pid) for _, p in self.procs}
+        out = subprocess.run(["ps", "-eo", "pgid=,stat=,args="], capture_output=True, text=True).stdout
+        rows = (line.split(None, 2) for line in out.splitlines())
+        return [" ".join(r) for r in rows if len(r) == 3 and r[0] in groups and not r[1].startswith("Z")]
+
+
+def _rows(path):
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp_path):
+    router = f"tcp/{HOST_A}:7447"
+    common = ("--router", router, "--run", RUN)
+    metrics = tmp_path / "runs" / RUN / "metrics.jsonl"
+    stats = tmp_path / "replay-stats.json"
+    procs = Procs(tmp_path)
+    with Hosts() as hosts:
+        try:
+            procs.start("router", hosts.a, "-m", "cli", "router", "--listen", router)
+            procs.start("replay", hosts.a, "-m", "cli", "replay", *common, "--min-size", "300")
+            procs.start("learner", hosts.a, "-m", "cli", "learner", *common,
+                        "--runs-dir", str(tmp_path / "runs"), "--log-interval-s", "2")
+            procs.start("stats", hosts.a, "-c", STATS_WATCHER, RUN, router, str(stats))
+            for i in range(2):
+                procs.start(f"actor-{i}", hosts.b, "-m", "cli", "actor", *common, "--id", f"b-{i}")
+
+            def crossed():
+                for name, proc in procs.procs:
+                    if proc.poll() is not None:
+                        pytest.fail(f"{name} exited with {proc.returncode}:\n{procs.log(name)[-3000:]}")
+                rows = _rows(metrics)
+                versions = rows[-1].get("actor_policy_versions", {}) if rows else {}
+                trained = all(versions.get(f"b-{i}", 0) >= 2 for i in range(2))
+                fed = stats.exists() and all(
+                    json.loads(stats.read_text())["actors"].get(f"b-{i}", {}).get("chunks", 0) > 0
+                    for i in range(2))
+                return rows[-1] if trained and fed else None
+
+            last = wait_for(crossed, timeout_s=240, every_s=1)
+            assert last, (f"metrics: {_rows(metrics)[-1:]}; replay stats: "
+                          f"{stats.read_text() if stats.exists() else None}; learner log:\n"
+                          f"{procs.log('learner')[-2000:]}")
+            per_actor = json.loads(stats.read_text())["actors"]
+        finally:
+            procs.stop()
+    assert not procs.left_behind(), f"processes left behind: {procs.left_behind()}"
+    assert last["transitions"] > 0 and last["weights_version"] >= 2
+    assert last["actors_alive"] == 2
+    for i in range(2):
+        assert per_actor[f"b-{i}"]["chunks"] > 0 and per_actor[f"b-{i}"].get("lost", 0) == 0
+    assert last["replay_lost_chunks"] == 0
