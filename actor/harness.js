@@ -152,14 +152,15 @@
     return state(true);
   };
 
-  // 0: nothing (stand up if ducking), 1: jump, 2: duck on the ground / fast fall in the air.
+  // 0: nothing (stand up if ducking), 1: jump, 2: duck on the ground / fast fall in the air,
+  // as a held key would: the fall starts once (setSpeedDrop again would reset its speed).
   const act = (action) => {
     const t = r.tRex;
     if (action === 1) {
       if (t.ducking) t.setDuck(false);
       if (!t.jumping) t.startJump(r.currentSpeed);
     } else if (action === 2) {
-      if (t.jumping) t.setSpeedDrop();
+      if (t.jumping) { if (!t.speedDrop) t.setSpeedDrop(); }
       else if (!t.ducking) t.setDuck(true);
     } else if (t.ducking) {
       t.setDuck(false);
