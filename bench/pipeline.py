@@ -1,0 +1,289 @@
+"""``dino bench pipeline``: aggregate env steps/s of N actors in the whole distributed system,
+against the same N actors stepping alone, without publishing, measured in the same run.
+
+solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
+           (actor.env) stepped by an epsilon-greedy forward pass of the Q-network (one torch
+           thread, epsilon 0.1 as an actor starts); steps/s summed over the N.
+processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0), `dino
+           learner` (training) and N `dino actor` processes on this machine; env steps/s
+           from the learner's metrics.jsonl over spans of --seconds, after a warm-up that
+           lasts until the learner trains ("distributed" in the JSON line).
+no_training  the same, but the replay never serves a batch, so the learner takes no
+           gradient step: what publishing, routing and inserting cost the actors alone.
+compose    the same stack through docker compose (--scale actor=N), with --compose; the
+           images must build (docker/local-context.sh --wheel where no PyTorch index is
+           reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
+
+Each figure is the median of --rounds spans; ``keeps`` is distributed / solo. The final
+line is JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .common import emit, free_endpoint, median, spawn, stop
+
+ROOT = Path(__file__).resolve().parent.parent
+EPSILON = 0.1  # the learner's epsilon_start: what actors use at the start of a run
+NEVER = 10**9  # a replay min size no run reaches: no batch is ever served
+
+
+# --- solo: the actor's loop, publishing nothing ---------------------------------------------
+
+def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> None:
+    import numpy as np
+    import torch
+
+    from actor.env import ChromeDinoEnv
+    from proto.network import QNetwork
+
+    torch.set_num_threads(1)
+    env = ChromeDinoEnv()
+    net = QNetwork(int(env.action_space.n)).eval()
+    rng = np.random.default_rng(seed)
+    try:
+        obs, _ = env.reset(seed=seed)
+        for r in range(rounds):
+            barrier.wait(timeout=300)
+            n, start = 0, time.perf_counter()
+            while True:
+                if rng.random() < EPSILON:
+                    action = int(rng.integers(net.n_actions))
+                else:
+                    with torch.no_grad():
+                        action = int(net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+                obs, _, terminated, truncated, _ = env.step(action)
+                n += 1
+                if terminated or truncated:
+                    obs, _ = env.reset()
+                if n % 8 == 0 and time.perf_counter() - start >= seconds:
+                    break
+            results.put((r, n / (time.perf_counter() - start)))
+    finally:
+        env.close()
+
+
+def solo(n: int, rounds: int, seconds: float) -> list[float]:
+    """Summed steps/s of ``n`` actor loops running at once, one value per round."""
+    ctx = mp.get_context("spawn")
+    results, barrier = ctx.Queue(), ctx.Barrier(n)
+    procs = [ctx.Process(target=_solo_worker, args=(1 + i, rounds, seconds, barrier, results),
+                         daemon=True) for i in range(n)]
+    for p in procs:
+        p.start()
+    try:
+        per_round = [0.0] * rounds
+        for _ in range(n * rounds):
+            r, rate = results.get(timeout=300 + 2 * seconds)
+            per_round[r] += rate
+        return per_round
+    finally:
+        for p in procs:
+            p.join(timeout=30)
+            if p.is_alive():
+                p.kill()
+
+
+# --- the distributed system: metrics.jsonl rows -> env steps/s over spans -------------------
+
+def _rows(read) -> list[dict]:
+    text = read()
+    return [json.loads(line) for line in text.splitlines() if line.strip().startswith("{")]
+
+
+def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
+            alive=lambda: True, training: bool = True) -> list[float]:
+    """Env steps/s over ``rounds`` consecutive spans of ``seconds``, from metrics rows.
+
+    The first span starts once ``n`` actors are alive, steps grow and (``training``) the
+    learner trains or ``warmup_timeout_s`` has passed; rows carry the learner's own clock.
+    """
+    deadline = time.monotonic() + warmup_timeout_s
+    start = None
+    while start is None:
+        if not alive():
+            raise RuntimeError("a service of the stack exited during warm-up")
+        rows = [r for r in _rows(read) if r.get("actors_alive") == n and r.get("env_steps", 0) > 0]
+        if rows and (not training or rows[-1].get("updates", 0) > 0
+                     or time.monotonic() > deadline):
+            start = rows[-1]
+        elif time.monotonic() > deadline + 120:
+            raise RuntimeError(f"{n} actor(s) never stepped; last rows: {_rows(read)[-2:]}")
+        else:
+            time.sleep(0.5)
+    rates = []
+    while len(rates) < rounds:
+        time.sleep(0.5)
+        if not alive():
+            raise RuntimeError("a service of the stack exited")
+        later = [r for r in _rows(read) if r["time"] >= start["time"] + seconds]
+        if later:
+            end = later[0]
+            rates.append((end["env_steps"] - start["env_steps"]) / (end["time"] - start["time"]))
+            start = end
+    return rates
+
+
+def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
+              training: bool = True) -> list[float]:
+    """``training=False``: the replay never holds enough to serve a batch (its min size is
+    out of reach), so the learner takes no gradient step: the pipeline's cost alone."""
+    router, run = free_endpoint(), f"bench-pipeline-{n}"
+    with tempfile.TemporaryDirectory(prefix="dino-bench-") as runs:
+        common = ["--router", router, "--run", run]
+        idle = [] if training else ["--min-size", str(NEVER)]
+        procs = [spawn("router", "--listen", router),
+                 spawn("replay", *common, "--runs-dir", runs, "--samples-per-insert", "0",
+                       "--snapshot-interval-s", "0", *idle),
+                 spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", "1")]
+        procs += [spawn("actor", *common, "--id", f"bench-{i}") for i in range(n)]
+        metrics = Path(runs) / run / "metrics.jsonl"
+        try:
+            return measure(lambda: metrics.read_text() if metrics.exists() else "", n, rounds,
+                           seconds, warmup_timeout_s,
+                           alive=lambda: all(p.poll() is None for p in procs), training=training)
+        finally:
+            stop(*reversed(procs))
+
+
+# --- the compose stack -----------------------------------------------------------------------
+
+class Compose:
+    """docker compose on docker-compose.yml under its own project name; podman's API if needed."""
+
+    def __init__(self) -> None:
+        tools = Path(os.environ.get("DINO_TOOLS_VENV", "/var/cache/dino/tools")) / "bin"
+        binary = shutil.which("docker-compose") or str(tools / "docker-compose")
+        if not Path(binary).exists():
+            raise RuntimeError("no docker-compose: run scripts/setup-containers.sh")
+        self.cmd = [binary, "-f", str(ROOT / "docker-compose.yml")]
+        self.env = {**os.environ, "DINO_PROJECT": f"dinobench{os.getpid()}",
+                    "DINO_ROUTER_PORT": free_endpoint().rsplit(":", 1)[1], "DINO_RUN": "bench",
+                    "DINO_RESTART": "no", "DINO_LOG_INTERVAL_S": "1",
+                    "DINO_SAMPLES_PER_INSERT": "0", "DINO_SNAPSHOT_INTERVAL_S": "0",
+                    "COMPOSE_PARALLEL_LIMIT": "1"}
+        self._service = None
+        self._folder = None
+        if "DOCKER_HOST" not in os.environ:
+            self._folder = tempfile.mkdtemp(prefix="dino-podman-")
+            sock = Path(self._folder) / "podman.sock"
+            self._service = subprocess.Popen(
+                ["podman", "system", "service", "--time=0", f"unix://{sock}"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+            self.env["DOCKER_HOST"] = f"unix://{sock}"
+            deadline = time.monotonic() + 30
+            while not sock.exists():
+                if time.monotonic() > deadline:
+                    raise RuntimeError("podman's Docker API did not start")
+                time.sleep(0.2)
+
+    def __call__(self, *args: str, check: bool = True, timeout: float = 600) -> str:
+        out = subprocess.run([*self.cmd, *args], env=self.env, cwd=ROOT, text=True,
+                             timeout=timeout, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        if check and out.returncode != 0:
+            raise RuntimeError(f"docker compose {' '.join(args)}: {out.stdout[-3000:]}")
+        return out.stdout
+
+    def build(self) -> None:
+        """Build (cached after the first time) as the tests do: torch from a local wheel when
+        this machine has one, else from DINO_TORCH_INDEX or the PyTorch CPU index."""
+        subprocess.run(["bash", "docker/local-context.sh"], cwd=ROOT, check=True)
+        if "DINO_TORCH_INDEX" in os.environ:
+            self("build", timeout=3600)
+            return
+        self.env["DINO_TORCH_INDEX"] = ""
+        try:
+            self("build", timeout=3600)  # a cached torch layer needs no wheel
+            return
+        except RuntimeError:
+            pass
+        if subprocess.run(["bash", "docker/local-context.sh", "--wheel"], cwd=ROOT).returncode:
+            del self.env["DINO_TORCH_INDEX"]
+            self("build", timeout=3600)
+            return
+        try:
+            self("build", timeout=3600)
+        finally:
+            subprocess.run(["bash", "docker/local-context.sh", "--no-wheel"], cwd=ROOT)
+
+    def close(self) -> None:
+        if self._service is not None:
+            self._service.send_signal(signal.SIGTERM)
+            try:
+                self._service.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._service.kill()
+            shutil.rmtree(self._folder, ignore_errors=True)
+
+
+def compose_stack(c: Compose, n: int, rounds: int, seconds: float,
+                  warmup_timeout_s: float) -> list[float]:
+    c("up", "-d", "--no-build", "--scale", f"actor={n}")
+    try:
+        path = f"/data/runs/{c.env['DINO_RUN']}/metrics.jsonl"
+        return measure(lambda: c("exec", "-T", "learner", "cat", path, check=False), n, rounds,
+                       seconds, warmup_timeout_s)
+    finally:
+        c("down", "-v", "--timeout", "15", check=False)
+
+
+# --- the benchmark ---------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dino bench pipeline", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--actors", default="1,2,4", help="actor counts, comma-separated")
+    parser.add_argument("--rounds", type=int, default=3, help="spans measured per figure")
+    parser.add_argument("--seconds", type=float, default=10.0, help="length of one span")
+    parser.add_argument("--warmup-timeout-s", type=float, default=60.0,
+                        help="longest wait for the learner to start training before measuring")
+    parser.add_argument("--compose", action="store_true", help="measure the compose stack too")
+    args = parser.parse_args(argv)
+    counts = [int(a) for a in args.actors.split(",")]
+
+    compose = None
+    if args.compose:
+        compose = Compose()
+        print("bench pipeline: building the images (cached after the first time)", file=sys.stderr)
+        compose.build()
+    figures: dict[str, dict] = {"solo": {}, "processes": {}, "no_training": {}, "compose": {}}
+    try:
+        for n in counts:
+            runs = {"solo": solo(n, args.rounds, args.seconds),
+                    "processes": processes(n, args.rounds, args.seconds, args.warmup_timeout_s),
+                    "no_training": processes(n, args.rounds, args.seconds,
+                                             args.warmup_timeout_s, training=False)}
+            if compose is not None:
+                runs["compose"] = compose_stack(compose, n, args.rounds, args.seconds,
+                                                args.warmup_timeout_s)
+            for kind, rates in runs.items():
+                figures[kind][str(n)] = median(rates)
+            print(f"bench pipeline: {n} actor(s): " + ", ".join(
+                f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}" for k, v in runs.items()),
+                file=sys.stderr)
+    finally:
+        if compose is not None:
+            compose.close()
+    keeps = {kind: {n: round(v / figures["solo"][n], 3) for n, v in figures[kind].items()}
+             for kind in ("processes", "no_training", "compose") if figures[kind]}
+    emit({"bench": "pipeline", "unit": "env steps/s, all actors together",
+          "rounds": args.rounds, "seconds": args.seconds, "epsilon": EPSILON,
+          "solo": figures["solo"], "distributed": figures["processes"],
+          "distributed_no_training": figures["no_training"],
+          "compose": figures["compose"] or None, "keeps": keeps,
+          "target_keeps": 0.9})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
