@@ -127,6 +127,8 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
             compose("build", timeout=1500)
         finally:
             _run(["bash", "docker/local-context.sh", "--no-wheel"])
+    # Images that no tag reaches any more (an earlier build's) go; the cache of this one stays.
+    _run(["podman", "image", "prune", "-f"], check=False, timeout=600)
     _check_images(tools, env)
 
     try:
