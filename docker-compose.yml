@@ -4,6 +4,9 @@
 #   docker compose logs -f learner            the learner's throughput lines
 #   docker compose down                       stop; the runs volume (metrics, checkpoints,
 #                                             replay snapshots) stays for the next `up`
+# Several machines: the router, replay and learner on one (DINO_ROUTER_BIND=0.0.0.0, TCP 7447
+# open), actors elsewhere with DINO_ROUTER=tcp/<that machine>:7447 and
+#   docker compose up -d --no-deps --scale actor=N actor
 # Every setting is an environment variable with a default: set it in the shell or in .env.
 # The main ones have their default written below; every other flag of a service (`dino
 # learner --help`, ...) is read from the DINO_<FLAG> variable listed under that service when
@@ -50,7 +53,7 @@ services:
     build: {<<: *build, target: replay}
     image: ${DINO_IMAGE_PREFIX:-dino/}replay:${DINO_TAG:-latest}
     environment:
-      - DINO_ROUTER=tcp/router:7447
+      - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
@@ -72,7 +75,7 @@ services:
     build: {<<: *build, target: learner}
     image: ${DINO_IMAGE_PREFIX:-dino/}learner:${DINO_TAG:-latest}
     environment:
-      - DINO_ROUTER=tcp/router:7447
+      - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
@@ -111,7 +114,7 @@ services:
       replicas: ${DINO_ACTORS:-1}
     # No DINO_ID: each replica's id is <container hostname>-<pid>, unique in the run.
     environment:
-      - DINO_ROUTER=tcp/router:7447
+      - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
       - DINO_MAX_STEPS=${DINO_MAX_STEPS:-0}

@@ -27,6 +27,11 @@ THROUGHPUT = re.compile(r"env ([\d.]+) steps/s \((\d+) total\).*\| actors (\d+)"
 MAX_IMAGE_MB = {"router": 500, "replay": 2000, "learner": 2000, "actor": 2700}
 
 
+def _clean_env() -> dict:
+    """This environment without DINO_* settings: the compose file's defaults are under test."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("DINO_")}
+
+
 def _run(cmd, env=None, timeout=900, check=True, log: Path | None = None):
     out = subprocess.run([str(c) for c in cmd], cwd=ROOT, env=env, text=True, timeout=timeout,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -57,7 +62,7 @@ def engine(tools, tmp_path_factory):
     try:
         if not wait_for(sock.exists, timeout_s=30, every_s=0.2):
             pytest.fail(f"podman's API did not start: {(folder / 'service.log').read_text()}")
-        yield {**os.environ, "DOCKER_HOST": f"unix://{sock}"}
+        yield {**_clean_env(), "DOCKER_HOST": f"unix://{sock}"}
     finally:
         service.send_signal(signal.SIGTERM)
         try:
@@ -68,8 +73,8 @@ def engine(tools, tmp_path_factory):
 
 
 def test_compose_file_is_valid(tools):
-    _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "-q"])
-    env = {**os.environ, "DINO_ACTORS": "3"}
+    _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "-q"], env=_clean_env())
+    env = {**_clean_env(), "DINO_ACTORS": "3"}
     out = _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format", "json"], env=env)
     config = json.loads(out.stdout)
     services = config["services"]
@@ -87,6 +92,10 @@ def test_compose_file_is_valid(tools):
     for name in ("replay", "learner", "actor"):
         assert services[name]["environment"]["DINO_ROUTER"] == "tcp/router:7447"
         assert services[name]["environment"]["DINO_RUN"], "a fixed run id: down/up continues it"
+    # Actors on another machine point at the router's machine.
+    env["DINO_ROUTER"] = "tcp/192.0.2.1:7447"
+    out = _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format", "json"], env=env)
+    assert json.loads(out.stdout)["services"]["actor"]["environment"]["DINO_ROUTER"] == env["DINO_ROUTER"]
 
 
 def test_dockerfiles_pass_hadolint(tools):
