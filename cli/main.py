@@ -13,7 +13,7 @@ from proto.transport import DEFAULT_ROUTER, RouterUnreachable
 
 from .settings import add_settings, settings_from
 
-BENCHES = ("env", "learner", "replay")
+BENCHES = ("env", "learner", "pipeline", "replay")
 
 
 class OneLineParser(argparse.ArgumentParser):
