@@ -4,12 +4,15 @@ in-process loop on the same network, batch and machine, measured in the same run
 Plain loop: sample a batch from a FrameRing in this process and take a gradient step.
 Service: ``dino learner`` pulling prefetched batches from ``dino replay`` through a Zenoh
 router; its updates/s come from its own metrics.jsonl (counters over a stated window).
-Rounds alternate plain and service; medians are reported.
+Rounds alternate plain and service; medians are reported. On a shared machine the wall
+clock swings with other load, so each side is also given per CPU second it used (the
+service: router + replay + learner together), which the neighbours' load does not move.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -24,7 +27,15 @@ from replay.storage import FrameRing
 from .common import emit, fill_replay, free_endpoint, median, random_chunks, spawn, stop
 
 
-def plain_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> float:
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) a process has used so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def plain_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> tuple[float, float]:
+    """(updates per wall second, updates per CPU second) of the in-process loop."""
     torch.set_num_threads(threads)
     ring = FrameRing(transitions + 1000)
     for c in random_chunks("plain", transitions // 32 + 1):
@@ -33,14 +44,15 @@ def plain_updates_per_s(seconds: float, transitions: int, batch: int, threads: i
     rng = np.random.default_rng(0)
     for _ in range(5):
         trainer.step(ring.sample(batch, rng))  # warm-up
-    start, n = time.perf_counter(), 0
+    start, cpu, n = time.perf_counter(), time.process_time(), 0
     while time.perf_counter() - start < seconds:
         trainer.step(ring.sample(batch, rng))
         n += 1
-    return n / (time.perf_counter() - start)
+    return n / (time.perf_counter() - start), n / (time.process_time() - cpu)
 
 
-def service_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> float:
+def service_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> tuple[float, float]:
+    """(updates per wall second, updates per CPU second of router + replay + learner)."""
     router = free_endpoint()
     run = f"bench-learner-{int(time.time())}"
     with tempfile.TemporaryDirectory() as runs:
@@ -54,17 +66,20 @@ def service_updates_per_s(seconds: float, transitions: int, batch: int, threads:
                                "--checkpoint-every", "1000000000"))
             metrics = Path(runs) / run / "metrics.jsonl"
             deadline = time.monotonic() + seconds * 3 + 60
+            seen: list[tuple[int, float]] = []  # (updates, CPU seconds of the three services) per row
             rates: list[float] = []
-            while time.monotonic() < deadline:
-                time.sleep(0.5)
+            while time.monotonic() < deadline and len(rates) < 4:
+                time.sleep(0.05)
                 rows = [json.loads(x) for x in metrics.read_text().splitlines()] if metrics.exists() else []
-                # Skip windows before training started; then take three full windows.
-                rates = [r["updates_per_s"] for r in rows if r["updates"] > 0][1:]
-                if len(rates) >= 3:
-                    break
+                if len(rows) > len(seen):
+                    seen.append((rows[-1]["updates"], sum(_cpu_s(p.pid) for p in procs)))
+                    # Skip windows before training started (and the first, partial one).
+                    rates = [r["updates_per_s"] for r in rows if r["updates"] > 0][1:]
         finally:
             stop(*reversed(procs))
-    return median(rates[:3]) if rates else 0.0
+    span = [x for x in seen if x[0] > 0][-4:]
+    per_cpu = (span[-1][0] - span[0][0]) / (span[-1][1] - span[0][1]) if len(span) > 1 else 0.0
+    return (median(rates[:3]) if rates else 0.0), per_cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,18 +90,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=16, help="batch size (the paper: 16)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in both loops")
     a = parser.parse_args(argv)
-    plain, service = [], []
+    plain, service, plain_cpu, service_cpu = [], [], [], []
     for i in range(a.rounds):
-        plain.append(plain_updates_per_s(a.seconds, a.transitions, a.batch, a.threads))
-        service.append(service_updates_per_s(a.seconds, a.transitions, a.batch, a.threads))
-        print(f"round {i + 1}: plain {plain[-1]:.1f} updates/s, service {service[-1]:.1f} updates/s",
-              flush=True)
+        wall, cpu = plain_updates_per_s(a.seconds, a.transitions, a.batch, a.threads)
+        plain.append(wall)
+        plain_cpu.append(cpu)
+        wall, cpu = service_updates_per_s(a.seconds, a.transitions, a.batch, a.threads)
+        service.append(wall)
+        service_cpu.append(cpu)
+        print(f"round {i + 1}: plain {plain[-1]:.1f} updates/s ({plain_cpu[-1]:.1f} per CPU s), "
+              f"service {service[-1]:.1f} updates/s ({service_cpu[-1]:.1f} per CPU s)", flush=True)
     ratios = [s / p for s, p in zip(service, plain) if p > 0]
+    cpu_ratios = [s / p for s, p in zip(service_cpu, plain_cpu) if p > 0]
     emit({"bench": "learner", "batch": a.batch, "threads": a.threads,
           "plain_updates_per_s": median(plain), "service_updates_per_s": median(service),
           "service_samples_per_s": round(median(service) * a.batch, 1),
           "ratio_median": round(float(np.median(ratios)), 3) if ratios else None,
-          "rounds": {"plain": [round(x, 2) for x in plain], "service": service}})
+          "plain_updates_per_cpu_s": median(plain_cpu),
+          "service_updates_per_cpu_s": median(service_cpu),
+          "cpu_ratio_median": round(float(np.median(cpu_ratios)), 3) if cpu_ratios else None,
+          "rounds": {"plain": [round(x, 2) for x in plain], "service": service,
+                     "plain_per_cpu_s": [round(x, 2) for x in plain_cpu],
+                     "service_per_cpu_s": [round(x, 2) for x in service_cpu]}})
     return 0
 
 
