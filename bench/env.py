@@ -3,8 +3,9 @@ actor loop.
 
 obs_per_s: ``env.step`` (act, K game frames, state and frame in one round trip, OpenCV
 preprocessing, stack) for one browser, and for two browsers in parallel (two processes,
-summed), per transport and K. The scripted policy plays (three actions), so episodes are
-long as in a trained agent's play; resets are part of the time.
+summed), per transport and K. The scripted policy plays (three actions) from a seeded
+reset, so every round plays the same long episode (speed rising to 13, night mode) as a
+good agent would; resets are part of the time.
 
 actor loop: env.step + a QNetwork forward pass (one torch thread, epsilon-greedy) +
 encoding a TransitionChunk every 32 steps and publishing it over a Zenoh client
@@ -30,9 +31,13 @@ from .common import emit, free_endpoint, median, spawn, stop
 TRANSPORTS = ("websocket", "selenium")
 
 
-def _policy_loop(env, policy, seconds: float) -> float:
-    """Steps per second of ``env`` under ``policy`` for ``seconds``, resets included."""
-    obs, info = env.reset()
+def _policy_loop(env, policy, seconds: float, seed: int) -> float:
+    """Steps per second of ``env`` under ``policy`` for ``seconds``, resets included.
+
+    Every run starts from the same seeded reset: the game plays the same trajectory in
+    every round (stepped clock), so rounds differ only by the machine's noise.
+    """
+    obs, info = env.reset(seed=seed)
     n, start = 0, time.perf_counter()
     while True:
         obs, _, terminated, truncated, info = env.step(policy(obs, info))
@@ -58,7 +63,7 @@ def _env_worker(transport: str, ks: list[int], rounds: int, seconds: float, seed
             for _ in range(rounds):
                 if barrier is not None:
                     barrier.wait(timeout=120)
-                results.put((k, _policy_loop(env, policy, seconds)))
+                results.put((k, _policy_loop(env, policy, seconds, seed)))
     finally:
         env.close()
 
