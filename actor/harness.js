@@ -70,6 +70,12 @@
   // Nothing on screen needs the canvas: off the page it is never composited, which
   // takes most of the work off the browser's compositor. The game draws into it alike.
   canvas.remove();
+  // Night mode stays the game's own (r.inverted, the moon and stars on the canvas); only
+  // the page's CSS inversion that shows it is off: its filter on the whole page cost the
+  // compositor ~1.8 ms per step, and the canvas's pixels never depended on it.
+  const style = document.createElement('style');
+  style.textContent = 'html, body { filter: none !important; transition: none !important; }';
+  document.head.appendChild(style);
 
   const [RX, RY, RW, RH] = options.region || [0, 0, W, H];
   if (RW % 8 || RX < 0 || RY < 0 || RX + RW > W || RY + RH > H) {
