@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import base64
 import multiprocessing as mp
+import statistics
 import time
 
 import numpy as np
@@ -132,7 +133,7 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
     router_proc = spawn("router", "--listen", router)
     sub = ctx.Process(target=_count_chunks, args=(router, key, ready, done, counts), daemon=True)
     env = ChromeDinoEnv()
-    rates, sent_steps = [], 0
+    rates, splits, sent_steps = [], [], 0
     try:
         sub.start()
         if not ready.wait(timeout=60):
@@ -161,15 +162,20 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
                 sent_steps += n
 
             obs, _ = env.reset(seed=0)
+            clock = time.perf_counter
             for _ in range(rounds):
-                n, i, start = 0, 0, time.perf_counter()
-                while n % 16 or time.perf_counter() - start < seconds:
+                n, i, start = 0, 0, clock()
+                t_choose = t_env = t_publish = 0.0
+                while n % 16 or clock() - start < seconds:
+                    t0 = clock()
                     if rng.random() < 0.05:
                         action = int(rng.integers(2))
                     else:
                         with torch.no_grad():
                             action = int(net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+                    t1 = clock()
                     obs, reward, terminated, truncated, _ = env.step(action)
+                    t2 = clock()
                     frames[i], first[i], actions[i] = obs[-1], 0, action
                     rewards[i], terminals[i] = reward, terminated
                     i += 1
@@ -181,8 +187,13 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
                     elif i == chunk_steps:
                         flush(i)
                         i = 0
-                rates.append(n / (time.perf_counter() - start))
-                print(f"  actor loop round {len(rates)}: {rates[-1]:.1f} steps/s", flush=True)
+                    t_choose, t_env, t_publish = t_choose + t1 - t0, t_env + t2 - t1, t_publish + clock() - t2
+                rates.append(n / (clock() - start))
+                split = {"choose": t_choose / n * 1e3, "env_step": t_env / n * 1e3,
+                         "publish_and_resets": t_publish / n * 1e3}
+                splits.append(split)
+                print(f"  actor loop round {len(rates)}: {rates[-1]:.1f} steps/s; ms per step: "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in split.items()), flush=True)
         done.set()
         received = counts.get(timeout=30)
     finally:
@@ -191,6 +202,7 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
         sub.join(timeout=10)
         stop(router_proc)
     return {"median": median(rates), "rounds": [round(x, 1) for x in rates],
+            "ms_per_step": {k: round(statistics.median(s[k] for s in splits), 3) for k in splits[0]},
             "steps_published": sent_steps, "steps_received": received["steps"]}
 
 
