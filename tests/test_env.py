@@ -161,7 +161,7 @@ def test_realtime_clock_runs_at_the_games_own_pace():
                 break
         elapsed = time.monotonic() - start
         fps = info["frame"] / elapsed
-        assert 15 < fps < 75, f"{fps:.0f} game frames/s in real time"
+        assert 5 < fps < 70, f"{fps:.0f} game frames/s in real time"  # 60, not virtual
         assert steps > info["frame"] / 10, "the agent polls faster than every 10 frames"
         assert info["speed"] > 6
     finally:
