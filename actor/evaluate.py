@@ -106,9 +106,16 @@ class Progress:
         width = 30
         filled = int(width * done / max(self.total, 1))
         bar = "#" * filled + "-" * (width - filled)
-        sys.stderr.write(f"\r[{bar}] episode {min(done + 1, self.total)}/{self.total} "
-                         f"steps {steps} score {score}   ")
+        what = (f"{self.total} episode(s) done" if done >= self.total else
+                f"episode {done + 1}/{self.total}: step {steps}, score {score}")
+        sys.stderr.write(f"\r\033[K[{bar}] {what}")
         sys.stderr.flush()
+
+    def clear(self) -> None:
+        """Erase the bar, so that a line printed next starts clean."""
+        if self.enabled:
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
 
     def close(self) -> None:
         if self.enabled:
@@ -219,8 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         progress = Progress(args.episodes, enabled=False if args.no_progress else None)
 
         def report(r: EpisodeResult) -> None:
-            if progress.enabled:
-                sys.stderr.write("\r")
+            progress.clear()
             print(f"episode {r.episode}: score {r.score}, {r.steps} steps"
                   f"{' (truncated)' if r.truncated else ''}, {r.seconds:.1f} s", flush=True)
 
