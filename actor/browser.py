@@ -122,6 +122,8 @@ class _DevTools:
         if "exceptionDetails" in result:
             details = result["exceptionDetails"]
             text = details.get("exception", {}).get("description") or details.get("text")
+            if "__dino is not defined" in str(text):  # the page was reloaded or replaced
+                raise BrowserDied(f"the page lost the harness: {text}")
             raise RuntimeError(f"page script failed: {text}")
         return result["result"].get("value")
 
