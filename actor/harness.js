@@ -1,6 +1,9 @@
 // Installed into chrome://dino by actor/browser.py as `(harness)(options)`. It drives the
-// browser's own game from outside: no game code is copied or changed, only the page's
-// clock, frame scheduler and random numbers are replaced.
+// browser's own game from outside: no game code is copied, and the game's logic runs as
+// shipped. The harness replaces the page's clock, frame scheduler and random numbers,
+// silences the visibility pause and the HI score, counts the game's updates, and takes
+// what only serves the screen away from it (the canvas off the page, the page's CSS
+// night filter): the canvas's pixels are the same.
 //
 // options.clock "stepped": performance.now is a virtual clock and requestAnimationFrame
 //   callbacks are queued, so the game advances only when stepped, identically for the
