@@ -239,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrowserDied as exc:
         print(f"dino eval: error: the browser failed: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("\ndino eval: interrupted", file=sys.stderr)
+        return 130
     finally:
         env.close()
         if recorder is not None:
