@@ -100,44 +100,45 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--resume needs --run RUN_ID, the run to continue")
     _setup_logging(args.command)
     stop = _stop_on_signals()
-    try:
-        if args.command == "up":
-            from .up import UpSettings, run_up
-            return run_up(settings_from(args, UpSettings), stop)
-        if args.command == "router":
-            from proto.transport import run_router
+    if args.command == "up":
+        from .up import UpSettings, run_up
+        return run_up(settings_from(args, UpSettings), stop)
+    # Each service's own start-up errors (say what to fix) next to the router's.
+    fatal: tuple[type[Exception], ...] = (RouterUnreachable,)
+    if args.command == "router":
+        from proto.transport import run_router
+
+        def start() -> None:
             run_router(args.listen, stop)
-        elif args.command == "replay":
-            from replay.service import SnapshotError, run
-            from replay.settings import ReplaySettings
-            try:
-                run(settings_from(args, ReplaySettings), stop)
-            except SnapshotError as exc:
-                print(f"dino replay: error: {exc}", file=sys.stderr)
-                return 1
-        elif args.command == "learner":
-            from learner.checkpoint import CheckpointError
-            from learner.service import run
-            from learner.settings import LearnerSettings
-            try:
-                run(settings_from(args, LearnerSettings), stop)
-            except CheckpointError as exc:
-                print(f"dino learner: error: {exc}", file=sys.stderr)
-                return 1
-        elif args.command == "actor":
-            from actor.browser import BrowserMissing
-            from actor.service import run
-            from actor.settings import ActorSettings
-            try:
-                run(settings_from(args, ActorSettings), stop)
-            except BrowserMissing as exc:
-                print(f"dino actor: error: {exc}", file=sys.stderr)
-                return 1
-    except RouterUnreachable as exc:
+    elif args.command == "replay":
+        from replay.service import SnapshotError, run
+        from replay.settings import ReplaySettings
+        fatal += (SnapshotError,)
+
+        def start() -> None:
+            run(settings_from(args, ReplaySettings), stop)
+    elif args.command == "learner":
+        from learner.checkpoint import CheckpointError
+        from learner.service import run
+        from learner.settings import LearnerSettings
+        fatal += (CheckpointError,)
+
+        def start() -> None:
+            run(settings_from(args, LearnerSettings), stop)
+    else:
+        from actor.browser import BrowserMissing
+        from actor.service import run
+        from actor.settings import ActorSettings
+        fatal += (BrowserMissing,)
+
+        def start() -> None:
+            run(settings_from(args, ActorSettings), stop)
+    try:
+        start()
+    except fatal as exc:
         print(f"dino {args.command}: error: {exc}", file=sys.stderr)
         return 1
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
