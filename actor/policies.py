@@ -105,26 +105,23 @@ class QNetworkPolicy(Policy):
     """
 
     def __init__(self, path: str | Path) -> None:
-        import torch
-
         from proto.messages import Weights, decode
         from proto.network import QNetwork, load_weights
+
+        from .inference import GreedyQ
 
         path = Path(path)
         file = path / "weights.msgpack" if path.is_dir() else path
         msg = decode(file.read_bytes(), Weights)
-        self.n_actions = int(msg.arch.rsplit("-a", 1)[1])
-        self.net = QNetwork(self.n_actions, dueling=msg.arch.startswith("dueling-"))
-        load_weights(self.net, msg)
-        self.net.eval()
+        net = QNetwork.for_arch(msg.arch)
+        load_weights(net, msg)
+        self.greedy = GreedyQ(net)
+        self.n_actions = net.n_actions
         self.version = msg.version
         self.name = f"{file} (v{msg.version})"
-        self._torch = torch
 
     def __call__(self, obs, info) -> int:
-        with self._torch.no_grad():
-            q = self.net(self._torch.from_numpy(np.ascontiguousarray(obs)).unsqueeze(0))
-        return int(q.argmax(dim=1))
+        return self.greedy(obs)
 
 
 def make_policy(spec: str, n_actions: int, seed: int = 0) -> Policy:

@@ -15,10 +15,11 @@ import zenoh
 from proto.keys import Keys
 from proto.messages import (FRAME_H, FRAME_W, ActorStatus, Credit, CreditRequest, Episode,
                             Progress, TransitionChunk, WireError, Weights, decode, encode)
-from proto.network import QNetwork, WeightsMismatch, load_weights
+from proto.network import QNetwork, WeightsMismatch, architecture_id, load_weights
 from proto.transport import Rejections, defended, open_client, reliable_publisher, status_publisher
 
 from .env import ChromeDinoEnv
+from .inference import GreedyQ
 from .settings import ActorSettings
 
 log = logging.getLogger("actor")
@@ -54,10 +55,16 @@ class _Chunk:
 
 
 class Policy:
-    """Epsilon-greedy over the newest weights received; weights arrive on Zenoh threads."""
+    """Epsilon-greedy over the newest weights received; weights arrive on Zenoh threads.
+
+    It takes the weights of either architecture for its action count (plain or dueling),
+    so an actor follows whichever network the learner trains.
+    """
 
     def __init__(self, n_actions: int, epsilon: float, rng: np.random.Generator) -> None:
-        self.net = QNetwork(n_actions).eval()
+        self.net = QNetwork(n_actions).eval()  # random until the first weights arrive
+        self.greedy = GreedyQ(self.net)
+        self.archs = {architecture_id(n_actions, dueling) for dueling in (False, True)}
         self.version = 0
         self.epsilon = epsilon
         self.rng = rng
@@ -66,7 +73,7 @@ class Policy:
         self._lock = threading.Lock()
 
     def offer(self, msg: Weights, where: str = "") -> None:
-        if msg.arch != self.net.arch:
+        if msg.arch not in self.archs:
             self.rejections.add("wrong_arch", where)
             return
         with self._lock:
@@ -82,16 +89,17 @@ class Policy:
             msg, self._pending = self._pending, None
         if msg is not None:
             try:
-                load_weights(self.net, msg)
-                self.version = msg.version
+                net = self.net if msg.arch == self.net.arch else QNetwork.for_arch(msg.arch)
+                load_weights(net, msg)
             except WeightsMismatch as exc:
                 self.rejections.add("wrong_arch", str(exc))
+                return
+            self.net, self.greedy, self.version = net, GreedyQ(net), msg.version
 
     def act(self, obs: np.ndarray) -> int:
         if self.rng.random() < self.epsilon:
             return int(self.rng.integers(self.net.n_actions))
-        with torch.no_grad():
-            return int(self.net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+        return self.greedy(obs)
 
 
 class InsertCredit:

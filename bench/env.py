@@ -7,9 +7,11 @@ summed), per transport and K. The scripted policy plays (three actions) from a s
 reset, so every round plays the same long episode (speed rising to 13, night mode) as a
 good agent would; resets are part of the time.
 
-actor loop: env.step + a QNetwork forward pass (one torch thread, epsilon-greedy) +
-encoding a TransitionChunk every 32 steps and publishing it over a Zenoh client
-session through a local router (its own process) to a subscriber in another process.
+actor loop: env.step + the actor's epsilon-greedy choice (its numpy forward pass of the
+Q-network, actor/inference.py) + encoding a TransitionChunk every 32 steps and publishing
+it over a Zenoh client session through a local router (its own process) to a subscriber
+in another process; in the same run, alternating rounds choose with a plain torch forward
+pass of the same network (one torch thread), the baseline.
 
 ``--variants``: what the page could return per step, measured in one browser: each
 variant steps K frames and returns the state and the frame in one websocket round trip,
@@ -116,13 +118,18 @@ def _count_chunks(router: str, key: str, ready, done, counts) -> None:
 
 
 def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -> dict:
-    """The actor's loop, as ``dino actor`` runs it: observe, choose, act, publish."""
+    """The actor's loop, as ``dino actor`` runs it: observe, choose, act, publish.
+
+    Choosing is the actor's own ``Policy`` (epsilon 0.05, actor/inference.py); each round
+    is followed by one that chooses with a plain torch forward pass of the same network
+    instead (``torch_forward``), the baseline measured in the same run.
+    """
     import torch
 
     from actor.env import ChromeDinoEnv
+    from actor.service import Policy
     from proto.keys import Keys
     from proto.messages import TransitionChunk, encode
-    from proto.network import QNetwork
     from proto.transport import open_client, reliable_publisher
 
     torch.set_num_threads(1)
@@ -133,13 +140,22 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
     router_proc = spawn("router", "--listen", router)
     sub = ctx.Process(target=_count_chunks, args=(router, key, ready, done, counts), daemon=True)
     env = ChromeDinoEnv()
-    rates, splits, sent_steps = [], [], 0
+    rates: dict[str, list[float]] = {"actor": [], "torch_forward": []}
+    splits: dict[str, list[dict]] = {"actor": [], "torch_forward": []}
+    sent_steps = 0
     try:
         sub.start()
         if not ready.wait(timeout=60):
             raise RuntimeError("the subscriber did not connect to the router")
-        net = QNetwork(2).eval()
-        rng = np.random.default_rng(0)
+        policy = Policy(2, 0.05, np.random.default_rng(0))
+
+        def torch_forward(obs: np.ndarray) -> int:
+            if policy.rng.random() < policy.epsilon:
+                return int(policy.rng.integers(2))
+            with torch.no_grad():
+                return int(policy.net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+
+        choosers = {"actor": policy.act, "torch_forward": torch_forward}
         with open_client(router) as session:
             pub = reliable_publisher(session, key)
             deadline = time.monotonic() + 10
@@ -164,36 +180,39 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
             obs, _ = env.reset(seed=0)
             clock = time.perf_counter
             for _ in range(rounds):
-                n, i, start = 0, 0, clock()
-                t_choose = t_env = t_publish = 0.0
-                while n % 16 or clock() - start < seconds:
-                    t0 = clock()
-                    if rng.random() < 0.05:
-                        action = int(rng.integers(2))
-                    else:
-                        with torch.no_grad():
-                            action = int(net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
-                    t1 = clock()
-                    obs, reward, terminated, truncated, _ = env.step(action)
-                    t2 = clock()
-                    frames[i], first[i], actions[i] = obs[-1], 0, action
-                    rewards[i], terminals[i] = reward, terminated
-                    i += 1
-                    n += 1
-                    if terminated or truncated:
+                for name, choose in choosers.items():
+                    n, i, start = 0, 0, clock()
+                    t_choose = t_env = t_publish = 0.0
+                    while n % 16 or clock() - start < seconds:
+                        t0 = clock()
+                        action = choose(obs)
+                        t1 = clock()
+                        obs, reward, terminated, truncated, _ = env.step(action)
+                        t2 = clock()
+                        frames[i], first[i], actions[i] = obs[-1], 0, action
+                        rewards[i], terminals[i] = reward, terminated
+                        i += 1
+                        n += 1
+                        if terminated or truncated:
+                            flush(i)
+                            obs, _ = env.reset()
+                            frames[0], first[0], i = obs[-1], 1, 1
+                        elif i == chunk_steps:
+                            flush(i)
+                            i = 0
+                        t_choose, t_env, t_publish = (t_choose + t1 - t0, t_env + t2 - t1,
+                                                      t_publish + clock() - t2)
+                    if i:
                         flush(i)
-                        obs, _ = env.reset()
-                        frames[0], first[0], i = obs[-1], 1, 1
-                    elif i == chunk_steps:
-                        flush(i)
-                        i = 0
-                    t_choose, t_env, t_publish = t_choose + t1 - t0, t_env + t2 - t1, t_publish + clock() - t2
-                rates.append(n / (clock() - start))
-                split = {"choose": t_choose / n * 1e3, "env_step": t_env / n * 1e3,
-                         "publish_and_resets": t_publish / n * 1e3}
-                splits.append(split)
-                print(f"  actor loop round {len(rates)}: {rates[-1]:.1f} steps/s; ms per step: "
-                      + ", ".join(f"{k} {v:.2f}" for k, v in split.items()), flush=True)
+                    obs, _ = env.reset()
+                    frames[0], first[0], i = obs[-1], 1, 1
+                    rates[name].append(n / (clock() - start))
+                    split = {"choose": t_choose / n * 1e3, "env_step": t_env / n * 1e3,
+                             "publish_and_resets": t_publish / n * 1e3}
+                    splits[name].append(split)
+                    print(f"  actor loop ({name}) round {len(rates[name])}: {rates[name][-1]:.1f} "
+                          "steps/s; ms per step: " + ", ".join(f"{k} {v:.2f}" for k, v in split.items()),
+                          flush=True)
         done.set()
         received = counts.get(timeout=30)
     finally:
@@ -201,8 +220,14 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
         env.close()
         sub.join(timeout=10)
         stop(router_proc)
-    return {"median": median(rates), "rounds": [round(x, 1) for x in rates],
-            "ms_per_step": {k: round(statistics.median(s[k] for s in splits), 3) for k in splits[0]},
+
+    def summary(name: str) -> dict:
+        return {"median": median(rates[name]), "rounds": [round(x, 1) for x in rates[name]],
+                "ms_per_step": {k: round(statistics.median(s[k] for s in splits[name]), 3)
+                                for k in splits[name][0]}}
+
+    return {**summary("actor"), "torch_forward": summary("torch_forward"),
+            "ratio_to_torch_forward": round(median(rates["actor"]) / median(rates["torch_forward"]), 3),
             "steps_published": sent_steps, "steps_received": received["steps"]}
 
 
@@ -333,7 +358,8 @@ def main(argv: list[str] | None = None) -> int:
     if not a.no_actor_loop:
         loop = actor_loop_steps_per_s(a.rounds, a.seconds)
         figures["actor_loop_steps_per_s"] = loop
-        print(f"actor loop: {loop['median']} steps/s {loop['rounds']}", flush=True)
+        print(f"actor loop: {loop['median']} steps/s {loop['rounds']}; with a torch forward "
+              f"{loop['torch_forward']['median']} {loop['torch_forward']['rounds']}", flush=True)
     if a.variants:
         figures["variants_obs_per_s"] = v = variants(a.rounds, a.seconds)
         for name, fig in v.items():

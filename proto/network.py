@@ -38,6 +38,18 @@ class QNetwork(nn.Module):
         self.head = nn.Linear(512, n_actions)
         self.value = nn.Linear(512, 1) if dueling else None
 
+    @classmethod
+    def for_arch(cls, arch: str) -> "QNetwork":
+        """A network of the architecture a Weights message names; WeightsMismatch if none."""
+        dueling, _, rest = arch.rpartition("nature-cnn-")
+        try:
+            net = cls(int(rest.rsplit("-a", 1)[1]), dueling=dueling == "dueling-")
+        except (IndexError, ValueError):
+            net = None
+        if net is None or net.arch != arch:
+            raise WeightsMismatch(f"unknown architecture {arch!r}")
+        return net
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         h = self.features(obs.float() / 255.0)
         q = self.head(h)

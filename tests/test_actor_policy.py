@@ -56,3 +56,16 @@ def test_epsilon_greedy():
     assert actions == {0, 1}
     policy.epsilon = 0.0
     assert len({policy.act(obs) for _ in range(10)}) == 1
+
+
+def test_follows_a_dueling_network_and_acts_greedily_in_it():
+    policy = Policy(3, 0.0, np.random.default_rng(0))
+    torch.manual_seed(2)
+    dueling = QNetwork(3, dueling=True).eval()
+    policy.offer(to_weights(dueling, 4))
+    policy.refresh()
+    assert (policy.version, policy.net.arch) == (4, dueling.arch)
+    stacks = np.random.default_rng(3).integers(0, 256, (20, 4, 80, 80), dtype=np.uint8)
+    with torch.no_grad():
+        expected = dueling(torch.from_numpy(stacks)).argmax(dim=1).tolist()
+    assert [policy.act(s) for s in stacks] == expected
