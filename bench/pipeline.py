@@ -2,8 +2,8 @@
 against the same N actors stepping alone, without publishing, measured in the same run.
 
 solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
-           (actor.env) stepped by an epsilon-greedy forward pass of the Q-network (one torch
-           thread, epsilon 0.1 as an actor starts); steps/s summed over the N.
+           (actor.env) stepped by the actor's epsilon-greedy Policy (actor.service; epsilon
+           0.1 as an actor starts); steps/s summed over the N.
 processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0), `dino
            learner` (training) and N `dino actor` processes on this machine; env steps/s
            from the learner's metrics.jsonl over spans of --seconds, after a warm-up that
@@ -45,24 +45,18 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
     import torch
 
     from actor.env import ChromeDinoEnv
-    from proto.network import QNetwork
+    from actor.service import Policy
 
     torch.set_num_threads(1)
     env = ChromeDinoEnv()
-    net = QNetwork(int(env.action_space.n)).eval()
-    rng = np.random.default_rng(seed)
+    policy = Policy(int(env.action_space.n), EPSILON, np.random.default_rng(seed))
     try:
         obs, _ = env.reset(seed=seed)
         for r in range(rounds):
             barrier.wait(timeout=300)
             n, start = 0, time.perf_counter()
             while True:
-                if rng.random() < EPSILON:
-                    action = int(rng.integers(net.n_actions))
-                else:
-                    with torch.no_grad():
-                        action = int(net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
-                obs, _, terminated, truncated, _ = env.step(action)
+                obs, _, terminated, truncated, _ = env.step(policy.act(obs))
                 n += 1
                 if terminated or truncated:
                     obs, _ = env.reset()
