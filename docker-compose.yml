@@ -66,6 +66,7 @@ services:
       - DINO_SNAPSHOT_INTERVAL_S
       - DINO_RESUME
       - DINO_STATS_INTERVAL_S
+      - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
     volumes:
       - runs:/data/runs
@@ -101,6 +102,7 @@ services:
       - DINO_RESUME
       - DINO_DEVICE
       - DINO_TORCH_THREADS
+      - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
     volumes:
       - runs:/data/runs
@@ -123,6 +125,7 @@ services:
       - DINO_CHUNK_STEPS
       - DINO_EPSILON
       - DINO_TRANSPORT
+      - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
     healthcheck:
       <<: *healthcheck

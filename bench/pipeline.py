@@ -96,8 +96,9 @@ def _rows(read) -> list[dict]:
 
 
 def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-            alive=lambda: True, training: bool = True) -> list[float]:
-    """Env steps/s over ``rounds`` consecutive spans of ``seconds``, from metrics rows.
+            alive=lambda: True, training: bool = True) -> tuple[list[float], list[float]]:
+    """Env steps/s and the learner's updates/s over ``rounds`` consecutive spans of
+    ``seconds``, from metrics rows.
 
     The first span starts once ``n`` actors are alive, steps grow and (``training``) the
     learner trains or ``warmup_timeout_s`` has passed; rows carry the learner's own clock.
@@ -115,7 +116,7 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {_rows(read)[-2:]}")
         else:
             time.sleep(0.5)
-    rates = []
+    rates, updates = [], []
     while len(rates) < rounds:
         time.sleep(0.5)
         if not alive():
@@ -123,13 +124,15 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         later = [r for r in _rows(read) if r["time"] >= start["time"] + seconds]
         if later:
             end = later[0]
-            rates.append((end["env_steps"] - start["env_steps"]) / (end["time"] - start["time"]))
+            span = end["time"] - start["time"]
+            rates.append((end["env_steps"] - start["env_steps"]) / span)
+            updates.append((end.get("updates", 0) - start.get("updates", 0)) / span)
             start = end
-    return rates
+    return rates, updates
 
 
 def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-              training: bool = True) -> list[float]:
+              training: bool = True) -> tuple[list[float], list[float]]:
     """``training=False``: the replay never holds enough to serve a batch (its min size is
     out of reach), so the learner takes no gradient step: the pipeline's cost alone."""
     router, run = free_endpoint(), f"bench-pipeline-{n}"
@@ -221,7 +224,7 @@ class Compose:
 
 
 def compose_stack(c: Compose, n: int, rounds: int, seconds: float,
-                  warmup_timeout_s: float) -> list[float]:
+                  warmup_timeout_s: float) -> tuple[list[float], list[float]]:
     c("up", "-d", "--no-build", "--scale", f"actor={n}")
     try:
         path = f"/data/runs/{c.env['DINO_RUN']}/metrics.jsonl"
@@ -251,20 +254,24 @@ def main(argv: list[str] | None = None) -> int:
         print("bench pipeline: building the images (cached after the first time)", file=sys.stderr)
         compose.build()
     figures: dict[str, dict] = {"solo": {}, "processes": {}, "no_training": {}, "compose": {}}
+    updates: dict[str, dict] = {"processes": {}, "compose": {}}
     try:
         for n in counts:
-            runs = {"solo": solo(n, args.rounds, args.seconds),
+            runs = {"solo": (solo(n, args.rounds, args.seconds), []),
                     "processes": processes(n, args.rounds, args.seconds, args.warmup_timeout_s),
                     "no_training": processes(n, args.rounds, args.seconds,
                                              args.warmup_timeout_s, training=False)}
             if compose is not None:
                 runs["compose"] = compose_stack(compose, n, args.rounds, args.seconds,
                                                 args.warmup_timeout_s)
-            for kind, rates in runs.items():
+            for kind, (rates, kind_updates) in runs.items():
                 figures[kind][str(n)] = median(rates)
+                if kind in updates:
+                    updates[kind][str(n)] = median(kind_updates)
             print(f"bench pipeline: {n} actor(s): " + ", ".join(
-                f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}" for k, v in runs.items()),
-                file=sys.stderr)
+                f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}"
+                + (f" ({median(u):.1f} updates/s)" if k in updates else "")
+                for k, (v, u) in runs.items()), file=sys.stderr)
     finally:
         if compose is not None:
             compose.close()
@@ -275,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
           "solo": figures["solo"], "distributed": figures["processes"],
           "distributed_no_training": figures["no_training"],
           "compose": figures["compose"] or None, "keeps": keeps,
+          "learner_updates_per_s": {"distributed": updates["processes"],
+                                    "compose": updates["compose"] or None},
           "target_keeps": 0.9})
     return 0
 

@@ -5,6 +5,7 @@ No Docker engine is needed: podman serves the Docker API that Compose talks to, 
 Debian base image is made locally with debootstrap (scripts/setup-containers.sh installs
 both, docker/base-image.sh makes the image). Both are cached: a second run builds nothing.
 """
+import dataclasses
 import json
 import os
 import re
@@ -72,6 +73,14 @@ def engine(tools, tmp_path_factory):
             service.wait()
 
 
+def _settings_fields() -> dict[str, list[str]]:
+    from actor.settings import ActorSettings
+    from learner.settings import LearnerSettings
+    from replay.settings import ReplaySettings
+    return {name: [f.name for f in dataclasses.fields(cls)] for name, cls in
+            (("replay", ReplaySettings), ("learner", LearnerSettings), ("actor", ActorSettings))}
+
+
 def test_compose_file_is_valid(tools):
     _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "-q"], env=_clean_env())
     env = {**_clean_env(), "DINO_ACTORS": "3"}
@@ -92,6 +101,14 @@ def test_compose_file_is_valid(tools):
     for name in ("replay", "learner", "actor"):
         assert services[name]["environment"]["DINO_ROUTER"] == "tcp/router:7447"
         assert services[name]["environment"]["DINO_RUN"], "a fixed run id: down/up continues it"
+    # Every flag of a service reaches it from the shell (or .env) as DINO_<FLAG>.
+    fields = _settings_fields()
+    every = {**_clean_env(), **{f"DINO_{f.upper()}": "1" for names in fields.values() for f in names}}
+    out = _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format", "json"], env=every)
+    for name, names in fields.items():
+        passed = json.loads(out.stdout)["services"][name]["environment"]
+        missing = {f"DINO_{f.upper()}" for f in names} - set(passed) - {"DINO_ID"}
+        assert not missing, f"{name} does not pass {sorted(missing)}"
     # Actors on another machine point at the router's machine.
     env["DINO_ROUTER"] = "tcp/192.0.2.1:7447"
     out = _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format", "json"], env=env)
