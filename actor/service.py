@@ -103,13 +103,19 @@ class Policy:
 
 
 class InsertCredit:
-    """Asks the replay's rate limiter before each chunk: back-pressure, never dropped data."""
+    """Asks the replay's rate limiter before each chunk: back-pressure, never dropped data.
+
+    The question for the next chunk goes out as soon as the last one is published (``ask``),
+    so its answer is usually back before the chunk is full: the game waits on a round trip
+    to the replay only when the limiter refuses.
+    """
 
     RETRY_S = 0.01
 
     def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str) -> None:
         self._querier = session.declare_querier(keys.credit, timeout=2.0)
         self._actor = actor_id
+        self._asked = None  # the replies to the question sent ahead
         self._waited_s = 0.0
         self._since: float | None = None
 
@@ -119,12 +125,19 @@ class InsertCredit:
         since = self._since
         return self._waited_s + (time.monotonic() - since if since is not None else 0.0)
 
+    def ask(self, steps: int) -> None:
+        """Send the question for a chunk of up to ``steps`` steps; the answer comes later."""
+        self._asked = self._querier.get(payload=encode(CreditRequest(self._actor, steps)))
+
     def wait(self, steps: int, stop: threading.Event) -> None:
-        request = encode(CreditRequest(self._actor, steps))
+        """Return once the replay grants ``steps`` steps (or ``stop`` is set)."""
         self._since = time.monotonic()
         while not stop.is_set():
+            if self._asked is None:
+                self.ask(steps)
+            replies, self._asked = self._asked, None
             granted = None
-            for reply in self._querier.get(payload=request):
+            for reply in replies:
                 if reply.ok is not None:
                     try:
                         granted = decode(reply.ok.payload.to_bytes(), Credit).granted
@@ -197,7 +210,9 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
             credit.wait(chunk.n, stop)
             chunks.put(encode(chunk.take(actor_id, seq, policy.version)))
             seq += 1
+            credit.ask(settings.chunk_steps)
 
+    credit.ask(settings.chunk_steps)
     obs, info = env.reset(seed=seed)
     chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
     while not stop.is_set():

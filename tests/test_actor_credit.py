@@ -1,0 +1,81 @@
+"""The actor's insert credit over real Zenoh: asked ahead, held while the replay refuses."""
+import threading
+import time
+
+import pytest
+
+from actor.service import InsertCredit
+from conftest import dino, wait_for
+from proto.keys import Keys
+from bench.common import random_chunks
+from proto.messages import CreditRequest, SampleRequest
+from proto.transport import open_client
+from replay.service import Replay, ReplaySettings, _queryable
+
+
+def _replay_answering(session, keys: Keys):
+    """The replay's rate limiter behind the replay's own credit queryable, counting questions."""
+    replay = Replay(ReplaySettings(capacity=1000, min_size=50, samples_per_insert=2,
+                                   rate_tolerance=20, snapshot_interval_s=0))
+    asked: list[CreditRequest] = []
+
+    def credit(request: CreditRequest):
+        asked.append(request)
+        return replay.credit(request)
+
+    session.declare_queryable(keys.credit, _queryable(replay, CreditRequest, credit))
+    return replay, asked
+
+
+@pytest.fixture
+def sessions(router_endpoint):
+    router = dino("router", "--listen", router_endpoint)
+    try:
+        with open_client(router_endpoint) as replay_side, open_client(router_endpoint) as actor_side:
+            yield replay_side, actor_side
+    finally:
+        router.kill()
+        router.communicate()
+
+
+def test_the_answer_asked_ahead_is_used_and_a_refusal_holds_the_chunk(sessions):
+    replay_side, actor_side = sessions
+    keys = Keys("credit")
+    replay, asked = _replay_answering(replay_side, keys)
+    credit = InsertCredit(actor_side, keys, "a-0")
+    stop = threading.Event()
+
+    credit.ask(32)
+    assert wait_for(lambda: asked, 5, 0.01), "the question goes out at once"
+    time.sleep(0.2)  # the actor plays its chunk meanwhile
+    credit.wait(20, stop)
+    assert asked == [CreditRequest("a-0", 32)], "the early answer serves: no second round trip"
+    assert credit.waited_s < 0.1
+
+    chunks = random_chunks("a-0", 100, steps=10)
+    while replay.credit(CreditRequest("a-0", 32)).granted:
+        replay.insert(next(chunks))  # the actors run ahead of the learner
+    credit.ask(32)
+
+    def learner_catches_up():
+        while replay.sample(SampleRequest(16)).status == "ok":
+            pass
+
+    threading.Timer(0.5, learner_catches_up).start()
+    started = time.monotonic()
+    credit.wait(32, stop)
+    held = time.monotonic() - started
+    assert held >= 0.45, "a refused chunk waits for the replay's grant"
+    assert len(asked) > 4, "and asks again until granted"
+    assert replay.stats().rate_limited["insert"] >= 2
+    assert credit.waited_s >= 0.45
+
+
+def test_without_a_replay_the_wait_ends_with_stop(sessions):
+    _, actor_side = sessions
+    credit = InsertCredit(actor_side, Keys("nobody"), "a-0")
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    started = time.monotonic()
+    credit.wait(32, stop)
+    assert 0.45 <= time.monotonic() - started < 5
