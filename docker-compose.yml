@@ -10,8 +10,9 @@
 # Every setting is an environment variable with a default: set it in the shell or in .env.
 # The main ones have their default written below; every other flag of a service (`dino
 # learner --help`, ...) is read from the DINO_<FLAG> variable listed under that service when
-# it is set, and keeps the service's own default when not. DINO_RESUME=true continues the
-# run from the checkpoint and replay snapshot on the runs volume.
+# it is set, and keeps the service's own default when not. The replay and the learner go on
+# with the run from the snapshot and checkpoint on the runs volume where there are some
+# (DINO_RESUME=auto), after `down` / `up` as after a restart; DINO_RESUME=no starts afresh.
 name: ${DINO_PROJECT:-dino}
 
 x-build: &build
@@ -64,7 +65,7 @@ services:
       - DINO_PRIORITIZED
       - DINO_ALPHA
       - DINO_SNAPSHOT_INTERVAL_S
-      - DINO_RESUME
+      - DINO_RESUME=${DINO_RESUME:-auto}
       - DINO_STATS_INTERVAL_S
       - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
@@ -99,7 +100,7 @@ services:
       - DINO_WEIGHTS_EVERY
       - DINO_PREFETCH
       - DINO_CHECKPOINT_EVERY
-      - DINO_RESUME
+      - DINO_RESUME=${DINO_RESUME:-auto}
       - DINO_DEVICE
       - DINO_TORCH_THREADS
       - DINO_SEED

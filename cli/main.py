@@ -11,7 +11,7 @@ import time
 
 from proto.transport import DEFAULT_ROUTER, RouterUnreachable
 
-from .settings import add_settings, settings_from
+from .settings import RESUME_MODES, add_settings, settings_from
 
 BENCHES = ("env", "learner", "pipeline", "replay")
 
@@ -54,17 +54,18 @@ def _add_options(command: str, parser: argparse.ArgumentParser) -> None:
         from learner.settings import ALGOS
 
         from .up import UpSettings
-        add_settings(parser, UpSettings, choices={"algo": ALGOS})
+        add_settings(parser, UpSettings, choices={"algo": ALGOS, "resume": RESUME_MODES})
     elif command == "router":
         parser.add_argument("--listen", default=os.environ.get("DINO_LISTEN", DEFAULT_ROUTER),
                             help="endpoint to listen on (env DINO_LISTEN)")
     elif command == "replay":
         from replay.settings import ReplaySettings
-        add_settings(parser, ReplaySettings)
+        add_settings(parser, ReplaySettings, choices={"resume": RESUME_MODES})
     elif command == "learner":
         from learner.settings import ALGOS, DEVICES, LOSSES, LearnerSettings
         add_settings(parser, LearnerSettings,
-                     choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3)})
+                     choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3),
+                              "resume": RESUME_MODES})
     elif command == "actor":
         from actor.settings import TRANSPORTS, ActorSettings
         add_settings(parser, ActorSettings, choices={"transport": TRANSPORTS, "n_actions": (2, 3)})
@@ -96,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "up" and args.actors < 1:
         parser.error(f"argument --actors: expected 1 or more, got {args.actors}")
-    if args.command == "up" and args.resume and not args.run:
+    if args.command == "up" and args.resume == "yes" and not args.run:
         parser.error("--resume needs --run RUN_ID, the run to continue")
     _setup_logging(args.command)
     stop = _stop_on_signals()

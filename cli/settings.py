@@ -36,6 +36,11 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+RESUME_MODES = ("no", "yes", "auto")
+"""--resume: start the run afresh, continue it (what it needs must be there), or continue it
+where its files are there and start it afresh where not (for services a supervisor restarts)."""
+
+
 def add_settings(parser: argparse.ArgumentParser, cls, choices: dict | None = None) -> None:
     """Add one flag per field of dataclass ``cls``; ``choices`` restricts some fields."""
     docs = field_docs(cls)
@@ -51,11 +56,17 @@ def add_settings(parser: argparse.ArgumentParser, cls, choices: dict | None = No
                 default = convert(os.environ[env])
             except (ValueError, argparse.ArgumentTypeError):
                 parser.error(f"environment variable {env}={os.environ[env]!r} is not a valid {kind.__name__}")
-        help_text = f"{docs.get(f.name, '')} (default: {default}; env {env})"
         options = {"choices": (choices or {}).get(f.name)}
+        if env in os.environ and options["choices"] and default not in options["choices"]:
+            parser.error(f"environment variable {env}={os.environ[env]!r} is not one of "
+                         f"{', '.join(map(str, options['choices']))}")
+        help_text = f"{docs.get(f.name, '')} (default: {default}; env {env})"
         if kind is bool:
             parser.add_argument(flag, type=_parse_bool, nargs="?", const=True, default=default,
                                 metavar="BOOL", help=help_text)
+        elif options["choices"] == RESUME_MODES:  # the flag alone means yes
+            parser.add_argument(flag, nargs="?", const="yes", default=default, help=help_text,
+                                **options)
         else:
             parser.add_argument(flag, type=kind, default=default, help=help_text, **options)
 

@@ -39,8 +39,8 @@ class UpSettings:
     """Transitions sampled per transition inserted, held by back-pressure (0: off; the paper: 16)."""
     max_steps: int = 0
     """Truncate actor episodes after this many steps (0: no cap)."""
-    resume: bool = False
-    """Continue the run named by --run from its checkpoints (counters, weights, metrics)."""
+    resume: str = "no"
+    """Continue the run named by --run from its checkpoint and replay snapshot (counters, weights, metrics): no, yes, or auto (where they are there)."""
     duration_s: float = 0.0
     """Stop by itself after this many seconds (0: run until Ctrl-C or SIGTERM)."""
 
@@ -100,10 +100,10 @@ def run_up(s: UpSettings, stop: threading.Event) -> int:
     procs.append(("replay", _spawn(["replay", *common, "--capacity", str(s.capacity),
                                     "--min-size", str(s.min_size), "--runs-dir", s.runs_dir,
                                     "--samples-per-insert", str(s.samples_per_insert),
-                                    "--resume", str(s.resume)])))
+                                    "--resume", s.resume])))
     procs.append(("learner", _spawn(["learner", *common, "--algo", s.algo, "--runs-dir", s.runs_dir,
                                      "--log-interval-s", str(s.log_interval_s),
-                                     "--resume", str(s.resume)])))
+                                     "--resume", s.resume])))
     for i in range(s.actors):
         procs.append((f"actor-{i}", _spawn(["actor", *common, "--id", f"actor-{i}",
                                             "--max-steps", str(s.max_steps)])))

@@ -48,6 +48,10 @@ def save(directory: Path, trainer: Trainer, weights_version: int, fleet: dict) -
     _write_atomic(directory / WEIGHTS_FILE, encode(to_weights(trainer.online, weights_version)))
 
 
+def exists(directory: Path) -> bool:
+    return (directory / STATE_FILE).is_file()
+
+
 def load(directory: Path, trainer: Trainer) -> dict:
     """Restore ``trainer`` from ``directory``; returns the rest of the checkpoint."""
     path = directory / STATE_FILE

@@ -97,7 +97,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
     run_dir = Path(settings.runs_dir) / settings.run
     ckpt_dir = checkpoint.checkpoint_dir(settings.runs_dir, settings.run)
     trainer = Trainer(settings)
-    restored = checkpoint.load(ckpt_dir, trainer) if settings.resume else {}
+    resume = settings.resume == "yes" or (settings.resume == "auto" and checkpoint.exists(ckpt_dir))
+    restored = checkpoint.load(ckpt_dir, trainer) if resume else {}
     monitor = Monitor(restored.get("fleet"))
     with open_client(settings.router) as session:
         monitor.attach(session, keys)
@@ -120,10 +121,10 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                     "rejected": monitor.rejections.snapshot()}
 
         metrics = MetricsLog(run_dir, time.time(), counters(None))
-        if not settings.resume:
+        if not resume:
             metrics.settings(settings)
         log.info("learner %s: run %s, algo %s on %s, updates %d, weights v%d, log %s every %.0f s",
-                 "resumed" if settings.resume else "up", settings.run, settings.algo,
+                 "resumed" if resume else "up", settings.run, settings.algo,
                  trainer.device, trainer.updates, weights.version, metrics.path,
                  settings.log_interval_s)
 

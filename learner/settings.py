@@ -56,8 +56,8 @@ class LearnerSettings:
     """Seconds between two lines of the learner log (and rows of metrics.jsonl)."""
     checkpoint_every: int = 5_000
     """Gradient steps between two checkpoints (one is also written on SIGTERM)."""
-    resume: bool = False
-    """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer)."""
+    resume: str = "no"
+    """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
     device: str = "auto"
     """Where to train: auto (a GPU where present, else the CPU), cpu or cuda."""
     torch_threads: int = 1

@@ -183,7 +183,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
     keys = Keys(settings.run)
     replay = Replay(settings)
     snapshot = Path(settings.runs_dir) / settings.run / "replay" / SNAPSHOT_FILE
-    if settings.resume:
+    if settings.resume == "yes" or (settings.resume == "auto" and snapshot.is_file()):
         if not snapshot.is_file():
             raise SnapshotError(f"no replay snapshot at {snapshot}; start without --resume, or "
                                 f"pass the --run and --runs-dir of the run to continue")

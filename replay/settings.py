@@ -28,8 +28,8 @@ class ReplaySettings:
     """Priority exponent of prioritized sampling (0: uniform)."""
     snapshot_interval_s: float = 600.0
     """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
-    resume: bool = False
-    """Reload runs/<run>/replay/replay.npz at start."""
+    resume: str = "no"
+    """Reload runs/<run>/replay/replay.npz at start: no, yes, or auto (where a snapshot is there)."""
     seed: int = 0
     """Seed of the sampler."""
     stats_interval_s: float = 1.0

@@ -22,6 +22,8 @@ def _one_line(out: str) -> str:
     (("up", "--actors", "two"), ["--actors", "two", "--help"]),
     (("up", "--actors", "0"), ["--actors", "1 or more"]),
     (("learner", "--algo", "ppo"), ["--algo", "ddqn"]),
+    (("replay", "--resume", "maybe"), ["--resume", "invalid choice", "auto"]),
+    (("up", "--resume"), ["--resume needs --run"]),
 ])
 def test_bad_flags(args, words):
     rc, out = _run(*args)
@@ -31,10 +33,29 @@ def test_bad_flags(args, words):
         assert word in line
 
 
-def test_bad_environment_variable():
-    rc, out = _run("up", env={"DINO_ACTORS": "many"})
+@pytest.mark.parametrize("env, words", [
+    ({"DINO_ACTORS": "many"}, ["DINO_ACTORS", "int"]),
+    ({"DINO_ALGO": "ppo"}, ["DINO_ALGO", "ddqn"]),
+    ({"DINO_RESUME": "true"}, ["DINO_RESUME", "auto"]),
+])
+def test_bad_environment_variable(env, words):
+    rc, out = _run("up", env=env)
+    line = _one_line(out)
     assert rc == 2
-    assert "DINO_ACTORS" in _one_line(out)
+    for word in words:
+        assert word in line
+
+
+def test_resume_modes():
+    import argparse
+
+    from cli.settings import RESUME_MODES, add_settings
+    from replay.settings import ReplaySettings
+    parser = argparse.ArgumentParser()
+    add_settings(parser, ReplaySettings, choices={"resume": RESUME_MODES})
+    assert parser.parse_args([]).resume == "no"
+    assert parser.parse_args(["--resume"]).resume == "yes", "the flag alone continues the run"
+    assert parser.parse_args(["--resume", "auto"]).resume == "auto"
 
 
 @pytest.mark.parametrize("missing", ["DINO_CHROMIUM", "DINO_CHROMEDRIVER"])

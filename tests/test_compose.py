@@ -190,8 +190,8 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
         kept = metrics.read_text().splitlines()
         assert len(kept) >= 4 and json.loads(kept[-1])["env_steps"] > 0
 
-        # Up again on the same volume: the learner resumes the run and appends to its metrics.
-        env["DINO_RESUME"] = "true"
+        # Up again on the same volume, with the defaults: the learner resumes the run
+        # (DINO_RESUME=auto) and appends to its metrics.
         compose("up", "-d", "--no-build", "router", "learner")
         grown = wait_for(lambda: len(metrics.read_text().splitlines()) > len(kept) + 1,
                          timeout_s=90, every_s=2)

@@ -30,7 +30,7 @@ def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
     metrics = tmp_path / run / "metrics.jsonl"
     router = dino("router", "--listen", router_endpoint)
     replay = dino("replay", *common, "--min-size", "100")
-    learner = dino(*learner_args)
+    learner = dino(*learner_args, "--resume", "auto")  # nothing to resume yet: a new run
     try:
         with SyntheticActor(router_endpoint, run) as actor:
             assert wait_for(lambda: any(r["updates"] >= 60 for r in _rows(metrics)), 90), \

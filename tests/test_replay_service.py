@@ -72,7 +72,7 @@ def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
     args = ["replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),
             "--min-size", "10", "--samples-per-insert", "0"]
     router = dino("router", "--listen", router_endpoint)
-    replay = dino(*args)
+    replay = dino(*args, "--resume", "auto")  # nothing to resume yet: an empty replay
     try:
         with open_client(router_endpoint) as session:
             with SyntheticActor(router_endpoint, run, steps_per_s=2000) as actor:
