@@ -72,18 +72,22 @@ def test_live_services_survive_and_count_hostile_payloads(tmp_path, router_endpo
                         for p in payloads:
                             replies = list(session.get(key, payload=p, timeout=5))
                             assert replies and all(r.err is not None for r in replies)
-        before = _last_row(metrics)["env_steps"]
+            # Counted while the session is open: closing it would drop what its
+            # transmission queue still holds (BLOCK only waits for room in that queue).
+            before = _last_row(metrics)["env_steps"]
 
-        def counted():
-            row = _last_row(metrics)
-            ok = (sum(row["replay_rejected"].values()) == sent["replay"]
-                  and sum(row["rejected"].values()) == sent["learner"]
-                  and row["actors_rejected"] == sent["actor"]
-                  and row["env_steps"] > before)
-            return row if ok else None
+            def counted():
+                row = _last_row(metrics)
+                ok = (sum(row["replay_rejected"].values()) == sent["replay"]
+                      and sum(row["rejected"].values()) == sent["learner"]
+                      and row["actors_rejected"] == sent["actor"]
+                      and row["env_steps"] > before)
+                return row if ok else None
 
-        row = wait_for(counted, 60)
-        assert row, (sent, _last_row(metrics))
+            row = wait_for(counted, 60)
+            last = _last_row(metrics)
+            assert row, (sent, {k: last[k] for k in ("replay_rejected", "rejected", "actors_rejected",
+                                                     "env_steps", "actors_alive")}, before)
         assert all(p.poll() is None for p in procs), "a service died"
         assert row["actors_alive"] == 1 and row["replay_size"] > 0
         assert sent["replay"] > 0.9 * PER_SERVICE and sent["learner"] > 0.9 * PER_SERVICE
