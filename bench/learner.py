@@ -58,7 +58,9 @@ def service_updates_per_s(seconds: float, transitions: int, batch: int, threads:
     with tempfile.TemporaryDirectory() as runs:
         common = ["--router", router, "--run", run]
         procs = [spawn("router", "--listen", router),
-                 spawn("replay", *common, "--min-size", str(transitions // 2))]
+                 # Rate limiting off: with no actor inserting, the ratio would soon stop the learner.
+                 spawn("replay", *common, "--min-size", str(transitions // 2), "--runs-dir", runs,
+                       "--samples-per-insert", "0", "--snapshot-interval-s", "0")]
         try:
             fill_replay(router, run, transitions)
             procs.append(spawn("learner", *common, "--runs-dir", runs, "--batch-size", str(batch),
