@@ -55,7 +55,7 @@ def exists(directory: Path) -> bool:
 def load(directory: Path, trainer: Trainer) -> dict:
     """Restore ``trainer`` from ``directory``; returns the rest of the checkpoint."""
     path = directory / STATE_FILE
-    if not path.is_file():
+    if not exists(directory):
         raise CheckpointError(f"no checkpoint at {path}; start without --resume, or pass the "
                               f"--run and --runs-dir of the run to continue")
     try:

@@ -5,9 +5,9 @@ import time
 import pytest
 
 from actor.service import InsertCredit
+from bench.common import random_chunks
 from conftest import dino, wait_for
 from proto.keys import Keys
-from bench.common import random_chunks
 from proto.messages import CreditRequest, SampleRequest
 from proto.transport import open_client
 from replay.service import Replay, ReplaySettings, _queryable
