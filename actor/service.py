@@ -46,9 +46,9 @@ class _Chunk:
     def full(self) -> bool:
         return self.n == len(self.first)
 
-    def take(self, actor: str, seq: int, policy_version: int) -> TransitionChunk:
+    def take(self, actor: str, incarnation: int, seq: int, policy_version: int) -> TransitionChunk:
         n, self.n = self.n, 0
-        return TransitionChunk(actor, seq, policy_version, self.frames[:n].copy(),
+        return TransitionChunk(actor, incarnation, seq, policy_version, self.frames[:n].copy(),
                                self.first[:n].copy(), self.actions[:n].copy(),
                                self.rewards[:n].copy(), self.terminals[:n].copy(),
                                self.epsilons[:n].copy())
@@ -190,11 +190,14 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     log.info("actor %s up: run %s, weights v%d", actor_id, settings.run, policy.version)
 
     chunk = _Chunk(settings.chunk_steps)
+    # This process's life: a restart under the same id is a new stream, never a duplicate.
+    incarnation = time.time_ns()
     seq = env_steps = episodes = 0
 
     def status() -> bytes:
-        return encode(ActorStatus(actor_id, env_steps, episodes, policy.version, policy.epsilon,
-                                  sum(policy.rejections.snapshot().values()), credit.waited_s))
+        return encode(ActorStatus(actor_id, incarnation, env_steps, episodes, policy.version,
+                                  policy.epsilon, sum(policy.rejections.snapshot().values()),
+                                  credit.waited_s))
 
     def heartbeat() -> None:
         # Its own thread: the status goes on while the actor waits for the rate limiter.
@@ -208,7 +211,7 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
         nonlocal seq
         if chunk.n:
             credit.wait(chunk.n, stop)
-            chunks.put(encode(chunk.take(actor_id, seq, policy.version)))
+            chunks.put(encode(chunk.take(actor_id, incarnation, seq, policy.version)))
             seq += 1
             credit.ask(settings.chunk_steps)
 

@@ -48,7 +48,7 @@ def random_chunks(actor: str, n_chunks: int, steps: int = 32, episode: int = 50,
     for seq in range(n_chunks):
         pos = (seq * steps + np.arange(steps)) % episode
         yield TransitionChunk(
-            actor, seq, 1, rng.integers(0, 256, (steps, 80, 80), dtype=np.uint8),
+            actor, seed, seq, 1, rng.integers(0, 256, (steps, 80, 80), dtype=np.uint8),
             (pos == 0).astype(np.uint8), rng.integers(0, 2, steps).astype(np.uint8),
             np.full(steps, 0.1, np.float32), (pos == episode - 1).astype(np.uint8),
             np.full(steps, 0.1, np.float32))

@@ -171,7 +171,7 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
 
             def flush(n: int) -> None:
                 nonlocal seq, sent_steps
-                pub.put(encode(TransitionChunk("bench-0", seq, 1, frames[:n].copy(), first[:n].copy(),
+                pub.put(encode(TransitionChunk("bench-0", 0, seq, 1, frames[:n].copy(), first[:n].copy(),
                                                actions[:n].copy(), rewards[:n].copy(),
                                                terminals[:n].copy(), epsilons[:n].copy())))
                 seq += 1

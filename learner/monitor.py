@@ -12,27 +12,26 @@ from proto.transport import Rejections, defended
 
 
 class _ActorCount:
-    """An actor's env steps across its restarts and the learner's."""
+    """An actor id's env steps across its incarnations (its process restarts)."""
 
-    def __init__(self, carried: int = 0) -> None:
-        self.base = carried  # steps of earlier lives of this actor id
-        self.last = 0  # steps reported by its current life
-        self.resumed = carried > 0
+    def __init__(self, incarnation: int = -1, earlier: int = 0, last: int = 0) -> None:
+        self.incarnation = incarnation
+        self.earlier = earlier  # steps of the id's earlier incarnations
+        self.last = last  # steps reported by its current incarnation
 
-    def report(self, env_steps: int) -> None:
-        if self.resumed:
-            # First report after a learner restart: an actor that kept running reports at
-            # least what was carried over; a restarted one starts again from zero.
-            self.resumed = False
-            if env_steps >= self.base:
-                self.base = 0
-        elif env_steps < self.last:
-            self.base += self.last  # the actor restarted
+    def report(self, incarnation: int, env_steps: int) -> None:
+        if incarnation < self.incarnation:
+            return  # a departed process's last status, arriving late
+        if incarnation > self.incarnation:
+            self.earlier, self.incarnation = self.earlier + self.last, incarnation
         self.last = env_steps
 
     @property
     def total(self) -> int:
-        return self.base + self.last
+        return self.earlier + self.last
+
+    def carried(self) -> list[int]:
+        return [self.incarnation, self.earlier, self.last]
 
 
 class Monitor:
@@ -41,7 +40,10 @@ class Monitor:
     def __init__(self, carried: dict | None = None) -> None:
         carried = carried or {}
         self.rejections = Rejections("learner")
-        self.counts = {a: _ActorCount(n) for a, n in carried.get("actor_env_steps", {}).items()}
+        self.counts = {a: _ActorCount(*c) for a, c in carried.get("actors", {}).items()}
+        # Checkpoints written before incarnations kept one total per actor id.
+        for a, total in carried.get("actor_env_steps", {}).items():
+            self.counts[a] = _ActorCount(earlier=total)
         self.statuses: dict[str, ActorStatus] = {}
         self.alive: set[str] = set()
         self.episodes = carried.get("episodes", 0)
@@ -63,7 +65,7 @@ class Monitor:
 
     def _on_status(self, msg: ActorStatus, _where: str) -> None:
         with self._lock:
-            self.counts.setdefault(msg.actor, _ActorCount()).report(msg.env_steps)
+            self.counts.setdefault(msg.actor, _ActorCount()).report(msg.incarnation, msg.env_steps)
             self.statuses[msg.actor] = msg
 
     def _on_episode(self, msg: Episode, _where: str) -> None:
@@ -98,7 +100,7 @@ class Monitor:
     def carried(self) -> dict:
         """What a checkpoint keeps so that a resumed learner counts on."""
         with self._lock:
-            return {"actor_env_steps": {a: c.total for a, c in self.counts.items()},
+            return {"actors": {a: c.carried() for a, c in self.counts.items()},
                     "episodes": self.episodes, "score_max": self.score_max,
                     "recent_scores": list(self.recent_scores)}
 

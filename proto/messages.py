@@ -75,10 +75,11 @@ class TransitionChunk:
     """
 
     TYPE: ClassVar[str] = "chunk"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
     MAX_BYTES: ClassVar[int] = MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4096
 
     actor: str
+    incarnation: int  # this actor process's life; seq counts from 0 within it
     seq: int
     policy_version: int
     frames: np.ndarray  # (n, 80, 80) uint8
@@ -93,7 +94,8 @@ class TransitionChunk:
 
     def fields(self) -> dict:
         return {
-            "actor": self.actor, "seq": self.seq, "policy_version": self.policy_version,
+            "actor": self.actor, "incarnation": self.incarnation, "seq": self.seq,
+            "policy_version": self.policy_version,
             "n": len(self),
             "frames": _raw(self.frames, np.uint8),
             "first": _raw(self.first, np.uint8),
@@ -110,6 +112,7 @@ class TransitionChunk:
             raise WireError("too_large", f"{n} steps")
         return cls(
             actor=_ident(d.get("actor"), "actor"),
+            incarnation=_int(d.get("incarnation"), "incarnation"),
             seq=_int(d.get("seq"), "seq"),
             policy_version=_int(d.get("policy_version"), "policy_version"),
             frames=_array(d.get("frames"), "u1", n * FRAME_BYTES, "frames").reshape(n, FRAME_H, FRAME_W),
@@ -152,10 +155,11 @@ class ActorStatus:
     """An actor's cumulative counters, published about once a second."""
 
     TYPE: ClassVar[str] = "actor_status"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
     MAX_BYTES: ClassVar[int] = 1024
 
     actor: str
+    incarnation: int  # as in its chunks: counters restart at 0 with each incarnation
     env_steps: int
     episodes: int
     policy_version: int
@@ -164,13 +168,15 @@ class ActorStatus:
     waited_s: float = 0.0  # seconds spent waiting for the replay's rate limiter
 
     def fields(self) -> dict:
-        return {"actor": self.actor, "env_steps": self.env_steps, "episodes": self.episodes,
+        return {"actor": self.actor, "incarnation": self.incarnation,
+                "env_steps": self.env_steps, "episodes": self.episodes,
                 "policy_version": self.policy_version, "epsilon": self.epsilon,
                 "rejected": self.rejected, "waited_s": self.waited_s}
 
     @classmethod
     def from_fields(cls, d: dict) -> "ActorStatus":
-        return cls(_ident(d.get("actor"), "actor"), _int(d.get("env_steps"), "env_steps"),
+        return cls(_ident(d.get("actor"), "actor"), _int(d.get("incarnation"), "incarnation"),
+                   _int(d.get("env_steps"), "env_steps"),
                    _int(d.get("episodes"), "episodes"),
                    _int(d.get("policy_version"), "policy_version"),
                    _float(d.get("epsilon"), "epsilon"), _int(d.get("rejected"), "rejected"),

@@ -25,21 +25,36 @@ SNAPSHOT_FILE = "replay.npz"
 
 
 class _ActorStream:
-    """Sequence bookkeeping of one actor's chunks."""
+    """Sequence bookkeeping of one actor id's chunks, across its incarnations.
+
+    Each incarnation (one actor process) numbers its chunks from 0; a newer incarnation
+    starts a new stream, and chunks of an older one that arrive after it are late.
+    """
 
     MAX_MISSING = 1024
 
     def __init__(self) -> None:
+        self.incarnation = -1
         self.last_seq = -1
         self.chunks = 0
         self.lost = 0
         self.duplicated = 0
         self.out_of_order = 0
+        self.restarts = 0
         self.policy_version = 0
         self.missing: set[int] = set()
 
-    def accept(self, seq: int) -> bool | None:
-        """True: follows the previous chunk; False: after a gap; None: drop it (late or repeated)."""
+    def accept(self, incarnation: int, seq: int) -> bool | None:
+        """True: follows the previous chunk; False: starts a stream (a new incarnation) or follows a gap;
+        None: drop it (late or repeated)."""
+        if incarnation < self.incarnation:
+            self.out_of_order += 1  # a departed process's chunk, after its successor's
+            return None
+        new_life = incarnation > self.incarnation
+        if new_life:
+            self.restarts += self.incarnation >= 0
+            self.incarnation, self.last_seq = incarnation, -1
+            self.missing.clear()
         if seq <= self.last_seq:
             if seq in self.missing:  # counted lost when the gap was seen; it came late
                 self.missing.discard(seq)
@@ -48,24 +63,25 @@ class _ActorStream:
             else:
                 self.duplicated += 1
             return None
-        gap = seq - self.last_seq - 1 if self.last_seq >= 0 else 0
+        gap = seq - self.last_seq - 1  # each incarnation's first chunk is seq 0
         if gap and len(self.missing) + gap <= self.MAX_MISSING:
             self.missing.update(range(self.last_seq + 1, seq))
         self.lost += gap
         self.last_seq = seq
         self.chunks += 1
-        return gap == 0
+        return gap == 0 and not new_life
 
     def as_dict(self) -> dict:
         return {"chunks": self.chunks, "lost": self.lost, "duplicated": self.duplicated,
-                "out_of_order": self.out_of_order, "policy_version": self.policy_version,
+                "out_of_order": self.out_of_order, "restarts": self.restarts,
+                "policy_version": self.policy_version, "incarnation": self.incarnation,
                 "last_seq": self.last_seq}
 
     @classmethod
     def from_dict(cls, d: dict) -> "_ActorStream":
         s = cls()
-        s.chunks, s.lost, s.duplicated = d["chunks"], d["lost"], d["duplicated"]
-        s.out_of_order, s.policy_version, s.last_seq = d["out_of_order"], d["policy_version"], d["last_seq"]
+        for name, value in d.items():
+            setattr(s, name, value)
         return s
 
 
@@ -90,7 +106,7 @@ class Replay:
     def insert(self, chunk: TransitionChunk, _where: str = "") -> None:
         with self._lock:
             stream = self.streams.setdefault(chunk.actor, _ActorStream())
-            continues = stream.accept(chunk.seq)
+            continues = stream.accept(chunk.incarnation, chunk.seq)
             if continues is None:
                 return
             stream.policy_version = chunk.policy_version

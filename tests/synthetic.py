@@ -1,5 +1,6 @@
 """A stand-in for actors on real Zenoh: publishes chunks, statuses and episodes as they do."""
 import threading
+import time
 
 import numpy as np
 
@@ -18,6 +19,7 @@ class SyntheticActor:
         self.session = open_client(router)
         self.env_steps = 0
         self.seq = 0
+        self.incarnation = time.time_ns()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self.weights_versions: list[int] = []
@@ -44,11 +46,11 @@ class SyntheticActor:
             first[pos == 0] = 1
             terminals[pos == 19] = 1
             chunks.put(encode(TransitionChunk(
-                self.actor, self.seq, 1, rng.integers(0, 256, (n, 80, 80), dtype=np.uint8), first,
+                self.actor, self.incarnation, self.seq, 1, rng.integers(0, 256, (n, 80, 80), dtype=np.uint8), first,
                 rng.integers(0, 2, n).astype(np.uint8), np.full(n, 0.1, np.float32), terminals,
                 np.full(n, 0.1, np.float32))))
             self.seq += 1
             self.env_steps += n
             for _ in range(int(terminals.sum())):
                 episodes.put(encode(Episode(self.actor, 7, 20, False)))
-            status.put(encode(ActorStatus(self.actor, self.env_steps, self.env_steps // 20, 1, 0.1)))
+            status.put(encode(ActorStatus(self.actor, self.incarnation, self.env_steps, self.env_steps // 20, 1, 0.1)))

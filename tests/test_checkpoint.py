@@ -51,12 +51,16 @@ def test_missing_corrupt_and_foreign_checkpoints(tmp_path):
 
 def test_actor_counts_survive_restarts():
     count = _ActorCount()
-    for steps in (10, 50, 5, 20):  # the actor restarted after 50
-        count.report(steps)
+    for incarnation, steps in ((1, 10), (1, 50), (2, 5), (2, 20), (1, 60)):
+        count.report(incarnation, steps)  # restarted after 50; (1, 60) is a late status
     assert count.total == 70
-    kept_running = _ActorCount(carried=70)
-    kept_running.report(75)
+    # After a learner restart, from its checkpoint:
+    kept_running = _ActorCount(*count.carried())
+    kept_running.report(2, 25)
     assert kept_running.total == 75
-    restarted = _ActorCount(carried=70)
-    restarted.report(3)
+    restarted = _ActorCount(*count.carried())
+    restarted.report(3, 3)
     assert restarted.total == 73
+    # A restart that reports more steps than it had before is still a restart.
+    restarted.report(4, 100)
+    assert restarted.total == 173

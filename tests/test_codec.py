@@ -17,7 +17,7 @@ def chunks(draw):
     n = draw(st.integers(1, 8))
     rng = np.random.default_rng(draw(u32))
     return m.TransitionChunk(
-        draw(ids), draw(u32), draw(u32), rng.integers(0, 256, (n, 80, 80), dtype=np.uint8),
+        draw(ids), draw(u32), draw(u32), draw(u32), rng.integers(0, 256, (n, 80, 80), dtype=np.uint8),
         rng.integers(0, 2, n).astype(np.uint8), rng.integers(0, 3, n).astype(np.uint8),
         rng.normal(size=n).astype(np.float32), rng.integers(0, 2, n).astype(np.uint8),
         rng.random(n).astype(np.float32))
@@ -47,7 +47,7 @@ def weights(draw):
 MESSAGES = {
     m.TransitionChunk: chunks(),
     m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans()),
-    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, f32, u32, f32),
+    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, f32, u32, f32),
     m.Progress: st.builds(m.Progress, u32, f32, u32),
     m.SampleRequest: st.builds(m.SampleRequest, st.integers(1, m.MAX_BATCH), st.integers(1, m.MAX_N_STEP)),
     m.Batch: batches(),
