@@ -16,6 +16,7 @@ import time
 import urllib.request
 from importlib import resources
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 import websocket
@@ -32,7 +33,8 @@ FLAGS = (
     "--no-first-run", "--mute-audio", "--window-size=1280,800",
 )
 INTRO_FRAMES = 600  # at most this many virtual frames for the first episode's intro
-TRANSPORTS = ("websocket", "selenium")
+Transport = Literal["websocket", "selenium"]
+TRANSPORTS = get_args(Transport)
 CLOCKS = ("stepped", "realtime")
 HARNESS = resources.files(__package__).joinpath("harness.js").read_text()
 STEP_TIMEOUT_S = 20.0  # a page that does not answer a step in this long counts as dead

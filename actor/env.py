@@ -33,6 +33,17 @@ def _info(state: list, steps: int) -> dict:
     }
 
 
+def obstacle_hit(info: dict) -> str:
+    """What the dino ran into: the obstacle overlapping it, else the nearest ahead ("" if
+    none); a pterodactyl's name carries its height (PTERODACTYL_50, _75 or _100)."""
+    x0, x1 = info["trex"]["x"], info["trex"]["x"] + info["trex"]["width"]
+    ahead = sorted((o for o in info["obstacles"] if o["x"] + o["width"] > x0), key=lambda o: o["x"])
+    hit = next((o for o in ahead if o["x"] < x1), ahead[0] if ahead else None)
+    if hit is None:
+        return ""
+    return f"{hit['type']}_{round(hit['y'])}" if hit["type"] == "PTERODACTYL" else hit["type"]
+
+
 class ChromeDinoEnv(gym.Env):
     """Chrome Dino from pixels: 4 stacked 80x80 frames; do nothing or jump (or duck).
 
@@ -132,6 +143,8 @@ class ChromeDinoEnv(gym.Env):
         reward = CRASH_REWARD if crashed else ALIVE_REWARD
         truncated = not crashed and self.max_steps is not None and self._steps >= self.max_steps
         self._info = _info(state, self._steps)
+        if crashed:
+            self._info["crashed_into"] = obstacle_hit(self._info)
         return self._obs, reward, crashed, truncated, dict(self._info)
 
     def _close_browser(self) -> None:

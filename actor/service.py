@@ -230,7 +230,8 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
             chunk.add(obs[-1], 0, action, reward, int(terminated), epsilon)
         if terminated or truncated:
             episodes += 1
-            episodes_pub.put(encode(Episode(actor_id, info["score"], info["steps"], bool(truncated))))
+            episodes_pub.put(encode(Episode(actor_id, info["score"], info["steps"], bool(truncated),
+                                            info["speed"], info.get("crashed_into", ""))))
             flush()
             obs, info = env.reset()
             chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from proto.transport import DEFAULT_ROUTER
 
-TRANSPORTS = ("websocket", "selenium")
+from .browser import Transport
 
 
 @dataclass
@@ -18,7 +19,7 @@ class ActorSettings:
     """Actor id, unique in the run (default: <hostname>-<pid>)."""
     frame_skip: int = 4
     """Game frames per action."""
-    n_actions: int = 2
+    n_actions: Literal[2, 3] = 2
     """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
     chunk_steps: int = 32
     """Steps per published chunk (an episode's end flushes the chunk early)."""
@@ -28,5 +29,5 @@ class ActorSettings:
     """Truncate episodes after this many steps (0: no cap)."""
     seed: int = -1
     """Seed of the game and of exploration (-1: derived from the actor id)."""
-    transport: str = "websocket"
+    transport: Transport = "websocket"
     """How steps reach the browser: websocket (DevTools, fast) or selenium (execute_script)."""

@@ -29,9 +29,9 @@ import time
 
 import numpy as np
 
-from .common import emit, free_endpoint, median, spawn, stop
+from actor.browser import TRANSPORTS
 
-TRANSPORTS = ("websocket", "selenium")
+from .common import emit, free_endpoint, median, spawn, stop
 
 
 def _policy_loop(env, policy, seconds: float, seed: int) -> float:

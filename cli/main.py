@@ -7,13 +7,19 @@ import os
 import signal
 import sys
 import threading
-import time
 
-from proto.transport import DEFAULT_ROUTER, RouterUnreachable
-
-from .settings import RESUME_MODES, add_settings, settings_from
+from .presets import PRESETS, preset_name
+from .services import SERVICES
+from .settings import add_settings, settings_from
 
 BENCHES = ("env", "learner", "pipeline", "replay")
+
+COMMANDS = {
+    "up": "run router, replay, learner and N actors on this machine",
+    **{name: service.help for name, service in SERVICES.items()},
+    "eval": "play seeded episodes with a policy (scripted, random, always-jump or a checkpoint)",
+    "bench": "run a benchmark; it prints a final JSON line",
+}
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -37,38 +43,19 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
-COMMANDS = {
-    "up": "run router, replay, learner and N actors on this machine",
-    "router": "run a Zenoh router",
-    "replay": "run the replay service",
-    "learner": "run the learner",
-    "actor": "run one actor (a headless Chromium)",
-    "eval": "play seeded episodes with a policy (scripted, random, always-jump or a checkpoint)",
-    "bench": "run a benchmark; it prints a final JSON line",
-}
-
-
-def _add_options(command: str, parser: argparse.ArgumentParser) -> None:
+def _add_options(command: str, parser: argparse.ArgumentParser, preset: str) -> None:
     """The flags of one command; imported only when that command runs (services stay lean)."""
+    if preset not in PRESETS:
+        parser.error(f"unknown preset {preset!r} (--preset or DINO_PRESET): choose one of "
+                     f"{', '.join(PRESETS)}")
+    parser.add_argument("--preset", choices=PRESETS, default=preset,
+                        help="named settings that replace some defaults: best (the defaults) "
+                             "or paper (the paper's hyperparameters); env DINO_PRESET")
     if command == "up":
-        from learner.settings import ALGOS
-
-        from .up import UpSettings
-        add_settings(parser, UpSettings, choices={"algo": ALGOS, "resume": RESUME_MODES})
-    elif command == "router":
-        parser.add_argument("--listen", default=os.environ.get("DINO_LISTEN", DEFAULT_ROUTER),
-                            help="endpoint to listen on (env DINO_LISTEN)")
-    elif command == "replay":
-        from replay.settings import ReplaySettings
-        add_settings(parser, ReplaySettings, choices={"resume": RESUME_MODES})
-    elif command == "learner":
-        from learner.settings import ALGOS, DEVICES, LOSSES, LearnerSettings
-        add_settings(parser, LearnerSettings,
-                     choices={"algo": ALGOS, "loss": LOSSES, "device": DEVICES, "n_actions": (2, 3),
-                              "resume": RESUME_MODES})
-    elif command == "actor":
-        from actor.settings import TRANSPORTS, ActorSettings
-        add_settings(parser, ActorSettings, choices={"transport": TRANSPORTS, "n_actions": (2, 3)})
+        from .up import add_up_options
+        add_up_options(parser, PRESETS[preset])
+    elif command in SERVICES:
+        add_settings(parser, SERVICES[command].settings, PRESETS[preset])
     elif command == "bench":
         parser.add_argument("name", choices=BENCHES, help="what to measure (then its own flags)")
 
@@ -80,7 +67,7 @@ def _parser(argv: list[str]) -> argparse.ArgumentParser:
     for command, help_text in COMMANDS.items():
         p = sub.add_parser(command, help=help_text)
         if command == chosen:
-            _add_options(command, p)
+            _add_options(command, p, preset_name(argv))
     return parser
 
 
@@ -95,51 +82,21 @@ def main(argv: list[str] | None = None) -> int:
         return importlib.import_module(f"bench.{argv[1]}").main(argv[2:])
     parser = _parser(argv)
     args = parser.parse_args(argv)
-    if args.command == "up" and args.actors < 1:
-        parser.error(f"argument --actors: expected 1 or more, got {args.actors}")
-    if args.command == "up" and args.resume == "yes" and not args.run:
-        parser.error("--resume needs --run RUN_ID, the run to continue")
-    _setup_logging(args.command)
-    stop = _stop_on_signals()
     if args.command == "up":
-        from .up import UpSettings, run_up
-        return run_up(settings_from(args, UpSettings), stop)
-    # Each service's own start-up errors (say what to fix) next to the router's.
-    fatal: tuple[type[Exception], ...] = (RouterUnreachable,)
-    if args.command == "router":
-        from proto.transport import run_router
-
-        def start() -> None:
-            run_router(args.listen, stop)
-    elif args.command == "replay":
-        from replay.service import SnapshotError, run
-        from replay.settings import ReplaySettings
-        fatal += (SnapshotError,)
-
-        def start() -> None:
-            run(settings_from(args, ReplaySettings), stop)
-    elif args.command == "learner":
-        from learner.checkpoint import CheckpointError
-        from learner.service import run
-        from learner.settings import LearnerSettings
-        fatal += (CheckpointError,)
-
-        def start() -> None:
-            run(settings_from(args, LearnerSettings), stop)
-    else:
-        from actor.browser import BrowserMissing
-        from actor.service import run
-        from actor.settings import ActorSettings
-        fatal += (BrowserMissing,)
-
-        def start() -> None:
-            run(settings_from(args, ActorSettings), stop)
+        from .up import run_up, up_settings
+        up, services = up_settings(args, parser)
+        _setup_logging("up")
+        return run_up(up, services, _stop_on_signals(), argv, args.preset)
+    service = SERVICES[args.command]
+    settings = settings_from(args, service.settings)
+    _setup_logging(args.command)
     try:
-        start()
-    except fatal as exc:
+        service.run(settings, _stop_on_signals())
+    except service.fatal as exc:
         print(f"dino {args.command}: error: {exc}", file=sys.stderr)
         return 1
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,7 +1,8 @@
 """Command-line flags and environment variables from a settings dataclass.
 
-Each field becomes ``--field-name`` with the field's docstring as help; the
-environment variable ``DINO_FIELD_NAME`` overrides the default (for containers).
+Each field becomes ``--field-name`` with the field's docstring as help; the environment
+variable ``DINO_FIELD_NAME`` overrides the default (for containers), and a flag overrides
+both. A field typed ``Literal[...]`` accepts only those values.
 """
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import inspect
 import os
 import textwrap
 import typing
+
+from proto.runs import ResumeMode
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -36,40 +39,82 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-RESUME_MODES = ("no", "yes", "auto")
-"""--resume: start the run afresh, continue it (what it needs must be there), or continue it
-where its files are there and start it afresh where not (for services a supervisor restarts)."""
+@dataclasses.dataclass(frozen=True)
+class Option:
+    """One settings field as a command-line flag."""
+
+    name: str  # the field's name
+    flag: str  # --name-with-dashes, maybe prefixed
+    kind: type  # bool, int, float or str
+    choices: tuple | None
+    default: typing.Any
+    doc: str
+
+    @property
+    def dest(self) -> str:
+        return self.flag[2:].replace("-", "_")
+
+    @property
+    def env(self) -> str:
+        return "DINO_" + self.dest.upper()
+
+    def convert(self, text: str):
+        return _parse_bool(text) if self.kind is bool else self.kind(text)
 
 
-def add_settings(parser: argparse.ArgumentParser, cls, choices: dict | None = None) -> None:
-    """Add one flag per field of dataclass ``cls``; ``choices`` restricts some fields."""
+def options(cls, defaults: dict | None = None) -> list[Option]:
+    """The flags of dataclass ``cls``; ``defaults`` replace some fields' own defaults."""
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
+    out = []
     for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
-        kind = hints[f.name]
-        env = "DINO_" + f.name.upper()
+        hint = hints[f.name]
+        choices = typing.get_args(hint) if typing.get_origin(hint) is typing.Literal else None
+        kind = type(choices[0]) if choices else hint
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        convert = _parse_bool if kind is bool else kind
-        if env in os.environ:
+        default = (defaults or {}).get(f.name, default)
+        out.append(Option(f.name, "--" + f.name.replace("_", "-"), kind, choices,
+                          default, docs.get(f.name, "")))
+    return out
+
+
+def add_options(parser: argparse.ArgumentParser, opts: list[Option]) -> None:
+    """One flag per option; its environment variable, where set, replaces the default."""
+    for o in opts:
+        default = o.default
+        if o.env in os.environ:
+            text = os.environ[o.env]
             try:
-                default = convert(os.environ[env])
+                default = o.convert(text)
             except (ValueError, argparse.ArgumentTypeError):
-                parser.error(f"environment variable {env}={os.environ[env]!r} is not a valid {kind.__name__}")
-        options = {"choices": (choices or {}).get(f.name)}
-        if env in os.environ and options["choices"] and default not in options["choices"]:
-            parser.error(f"environment variable {env}={os.environ[env]!r} is not one of "
-                         f"{', '.join(map(str, options['choices']))}")
-        help_text = f"{docs.get(f.name, '')} (default: {default}; env {env})"
-        if kind is bool:
-            parser.add_argument(flag, type=_parse_bool, nargs="?", const=True, default=default,
-                                metavar="BOOL", help=help_text)
-        elif options["choices"] == RESUME_MODES:  # the flag alone means yes
-            parser.add_argument(flag, nargs="?", const="yes", default=default, help=help_text,
-                                **options)
+                parser.error(f"environment variable {o.env}={text!r} is not a valid {o.kind.__name__}")
+            if o.choices and default not in o.choices:
+                parser.error(f"environment variable {o.env}={text!r} is not one of "
+                             f"{', '.join(map(str, o.choices))}")
+        common = {"default": default, "dest": o.dest,
+                  "help": f"{o.doc} (default: {default}; env {o.env})"}
+        if o.kind is bool:
+            parser.add_argument(o.flag, type=_parse_bool, nargs="?", const=True, metavar="BOOL",
+                                **common)
+        elif o.choices == typing.get_args(ResumeMode):  # the flag alone means yes
+            parser.add_argument(o.flag, nargs="?", const="yes", choices=o.choices, **common)
         else:
-            parser.add_argument(flag, type=kind, default=default, help=help_text, **options)
+            parser.add_argument(o.flag, type=o.kind, choices=o.choices, **common)
+
+
+def add_settings(parser: argparse.ArgumentParser, cls, defaults: dict | None = None) -> None:
+    """Add one flag per field of dataclass ``cls``."""
+    add_options(parser, options(cls, defaults))
 
 
 def settings_from(args: argparse.Namespace, cls):
     return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+
+
+def to_flags(settings) -> list[str]:
+    """The flags that give a service exactly these settings."""
+    flags = []
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        flags += ["--" + f.name.replace("_", "-"), str(value).lower() if isinstance(value, bool) else str(value)]
+    return flags

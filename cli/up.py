@@ -1,53 +1,178 @@
-"""``dino up``: the whole system on this machine, each service its own OS process."""
+"""``dino up``: the whole system on this machine, each service its own OS process, supervised.
+
+Its flags are its own (below) plus every field of every service's settings, from the table
+of services: one flag per field, named as in the service, except where two services have
+a field of the same name with different defaults (then ``--<service>-<field>``).
+"""
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import json
 import logging
 import os
+import platform
 import signal
 import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
+from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
+
+from .presets import PRESETS
+from .services import SERVICES
+from .settings import Option, add_options, options, to_flags
 
 log = logging.getLogger("up")
 
 STOP_GRACE_S = 8.0  # SIGTERM first; whatever still runs after this gets SIGKILL
+BACKOFF_S = (1.0, 2.0, 5.0, 10.0, 30.0)  # waits before restart 1, 2, ... of a service
+START_S = 20.0  # a service that fails this soon after its first start is not restarted
+STABLE_S = 60.0  # a service that ran this long starts its back-off again from the first wait
+RUN_FILE = "run.json"
+ROOT = Path(__file__).resolve().parent.parent
 
 
 @dataclass
 class UpSettings:
     actors: int = 1
     """Actor processes (each runs one headless Chromium, about one core)."""
-    algo: str = "dqn"
-    """Update rule of the learner: dqn, ddqn or esarsa."""
     run: str = ""
     """Run id shared by every service, logs and checkpoints (default: <algo>-<date>-<time>)."""
     router: str = DEFAULT_ROUTER
     """Endpoint the router listens on and every service connects to."""
     runs_dir: str = "runs"
-    """Folder of runs/<run>/metrics.jsonl."""
-    log_interval_s: float = 10.0
-    """Seconds between two lines of the learner log."""
-    capacity: int = 50_000
-    """Transitions kept by the replay."""
-    min_size: int = 1_000
-    """Transitions stored before training starts (the paper's OBSERVATION)."""
-    samples_per_insert: float = 1.0
-    """Transitions sampled per transition inserted, held by back-pressure (0: off; the paper: 16)."""
-    max_steps: int = 0
-    """Truncate actor episodes after this many steps (0: no cap)."""
-    resume: str = "no"
+    """Folder of runs/<run>/ (metrics, episodes, checkpoints, replay snapshots, run.json)."""
+    resume: ResumeMode = "no"
     """Continue the run named by --run from its checkpoint and replay snapshot (counters, weights, metrics): no, yes, or auto (where they are there)."""
+    seed: int = 0
+    """Seed of the run: the learner's and the replay's, and actor i's game and exploration seed 1000 * seed + i."""
     duration_s: float = 0.0
-    """Stop by itself after this many seconds (0: run until Ctrl-C or SIGTERM)."""
+    """Stop by itself after this many seconds (0: run until Ctrl-C, SIGTERM or the learner's --total-env-steps)."""
 
 
-def _spawn(args: list[str]) -> subprocess.Popen:
-    # Its own process group, so that a stop reaches chromedriver and Chromium too.
-    return subprocess.Popen([sys.executable, "-m", "cli", *args], start_new_session=True)
+# Fields dino up sets for every service itself, from its own flags.
+OWN = ("router", "run", "runs_dir", "resume", "seed", "id", "listen")
+MANAGED = ("replay", "learner", "actor")  # the router takes only --listen
+
+
+def service_options(defaults: dict) -> dict[str, list[Option]]:
+    """The flags dino up offers for each service's fields, keyed by service."""
+    by_name: dict[str, list[tuple[str, Option]]] = {}
+    for name in MANAGED:
+        for o in options(SERVICES[name].settings, defaults):
+            if o.name not in OWN:
+                by_name.setdefault(o.name, []).append((name, o))
+    out: dict[str, list[Option]] = {name: [] for name in MANAGED}
+    for field, owners in by_name.items():
+        shared = len({(o.kind, o.default) for _, o in owners}) == 1
+        for service, o in owners:
+            flag = o.flag if shared else f"--{service}-{o.flag[2:]}"
+            out[service].append(dataclasses.replace(o, flag=flag))
+    return out
+
+
+def add_up_options(parser: argparse.ArgumentParser, defaults: dict) -> None:
+    add_options(parser, options(UpSettings, defaults))
+    seen: set[str] = set()
+    for opts in service_options(defaults).values():
+        add_options(parser, [o for o in opts if o.flag not in seen])
+        seen.update(o.flag for o in opts)
+
+
+def up_settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """dino up's own settings and, per service, the settings it runs that service with."""
+    up = UpSettings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(UpSettings)})
+    if up.actors < 1:
+        parser.error(f"argument --actors: expected 1 or more, got {up.actors}")
+    if up.resume == "yes" and not up.run:
+        parser.error("--resume needs --run RUN_ID, the run to continue")
+    chosen = {service: {o.name: getattr(args, o.dest) for o in opts}
+              for service, opts in service_options(PRESETS[args.preset]).items()}
+    learner = SERVICES["learner"].settings(**chosen["learner"], router=up.router, run="-",
+                                           runs_dir=up.runs_dir, resume=up.resume, seed=up.seed)
+    run = up.run or f"{learner.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+    up = dataclasses.replace(up, run=run)
+    services = {
+        "router": SERVICES["router"].settings(listen=up.router),
+        "replay": SERVICES["replay"].settings(**chosen["replay"], router=up.router, run=run,
+                                              runs_dir=up.runs_dir, resume=up.resume,
+                                              seed=up.seed),
+        "learner": dataclasses.replace(learner, run=run),
+    }
+    for i in range(up.actors):
+        services[f"actor-{i}"] = SERVICES["actor"].settings(
+            **chosen["actor"], router=up.router, run=run, id=f"actor-{i}", seed=1000 * up.seed + i)
+    return up, services
+
+
+def _record_run(up: UpSettings, services: dict, argv: list[str], preset: str) -> None:
+    """Append this session's command, code version, machine and settings to run.json."""
+    path = Path(up.runs_dir) / up.run / RUN_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = json.loads(path.read_text()) if path.is_file() and up.resume != "no" else {"sessions": []}
+    git = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty", "--abbrev=40"],
+                         capture_output=True, text=True)
+    record["sessions"].append({
+        "command": " ".join(["dino", *argv]),
+        "preset": preset,
+        "git_commit": git.stdout.strip() or "unknown",
+        "machine": {"hostname": platform.node(), "cpu": _cpu_model(), "cores": os.cpu_count(),
+                    "python": platform.python_version()},
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "settings": {name: dataclasses.asdict(s) for name, s in services.items()
+                     if name in ("replay", "learner", "actor-0")},
+    })
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=1))
+    os.replace(tmp, path)
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+class Child:
+    """One supervised service process."""
+
+    def __init__(self, name: str, command: str, settings) -> None:
+        self.name, self.command, self.settings = name, command, settings
+        self.proc: subprocess.Popen | None = None
+        self.restarts = 0
+        self.started = 0.0
+        self.restart_at: float | None = None
+
+    def start(self) -> None:
+        # Its own process group, so that a stop reaches chromedriver and Chromium too.
+        self.proc = subprocess.Popen([sys.executable, "-m", "cli", self.command,
+                                      *to_flags(self.settings)], start_new_session=True)
+        self.started = time.monotonic()
+
+    def exited(self) -> int | None:
+        """The exit status, once, when the process has just ended."""
+        if self.proc is None or self.restart_at is not None or self.proc.poll() is None:
+            return None
+        return self.proc.returncode
+
+    def schedule_restart(self, now: float) -> float:
+        if now - self.started >= STABLE_S:
+            self.restarts = 0
+        wait = BACKOFF_S[min(self.restarts, len(BACKOFF_S) - 1)]
+        self.restarts += 1
+        self.restart_at = now + wait
+        if hasattr(self.settings, "resume"):  # go on from its own files, never overwrite them
+            self.settings = dataclasses.replace(self.settings, resume="auto")
+        return wait
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
@@ -65,12 +190,13 @@ def _group_alive(proc: subprocess.Popen) -> bool:
         return False
 
 
-def stop_all(procs: list[tuple[str, subprocess.Popen]]) -> None:
+def stop_all(children: list[Child]) -> None:
     """SIGTERM every service (actors first, router last), then SIGKILL what is left.
 
     Only the service's own process gets SIGTERM, so an actor closes its browser itself;
     the group SIGKILL afterwards takes whatever a service left behind.
     """
+    procs = [(c.name, c.proc) for c in children if c.proc is not None]
     for _, proc in reversed(procs):
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
@@ -86,7 +212,8 @@ def stop_all(procs: list[tuple[str, subprocess.Popen]]) -> None:
         proc.wait()
 
 
-def run_up(s: UpSettings, stop: threading.Event) -> int:
+def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str],
+           preset: str) -> int:
     from actor.browser import BrowserMissing, check_installed
 
     try:
@@ -94,38 +221,39 @@ def run_up(s: UpSettings, stop: threading.Event) -> int:
     except BrowserMissing as exc:
         print(f"dino up: error: {exc}", file=sys.stderr)
         return 1
-    run = s.run or f"{s.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
-    common = ["--router", s.router, "--run", run]
-    procs = [("router", _spawn(["router", "--listen", s.router]))]
-    procs.append(("replay", _spawn(["replay", *common, "--capacity", str(s.capacity),
-                                    "--min-size", str(s.min_size), "--runs-dir", s.runs_dir,
-                                    "--samples-per-insert", str(s.samples_per_insert),
-                                    "--resume", s.resume])))
-    procs.append(("learner", _spawn(["learner", *common, "--algo", s.algo, "--runs-dir", s.runs_dir,
-                                     "--log-interval-s", str(s.log_interval_s),
-                                     "--resume", s.resume])))
-    for i in range(s.actors):
-        procs.append((f"actor-{i}", _spawn(["actor", *common, "--id", f"actor-{i}",
-                                            "--max-steps", str(s.max_steps)])))
+    _record_run(up, services, argv, preset)
+    children = [Child(name, name.split("-")[0], s) for name, s in services.items()]
+    for child in children:
+        child.start()
     log.info("run %s: router on %s, replay, learner (%s), %d actor(s); Ctrl-C stops all",
-             run, s.router, s.algo, s.actors)
-    deadline = time.monotonic() + s.duration_s if s.duration_s > 0 else None
+             up.run, up.router, services["learner"].algo, up.actors)
+    deadline = time.monotonic() + up.duration_s if up.duration_s > 0 else None
     rc = 0
-    reported: set[str] = set()
     try:
-        while not stop.wait(0.5):
-            if deadline is not None and time.monotonic() >= deadline:
+        while not stop.wait(0.2):
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
                 break
-            for name, proc in procs:
-                if proc.poll() is not None and name not in reported:
-                    reported.add(name)
-                    log.error("%s exited with status %d", name, proc.returncode)
-            core_down = any(name in reported for name in ("router", "replay", "learner"))
-            actors_down = all(name in reported for name, _ in procs if name.startswith("actor-"))
-            if core_down or actors_down:
-                rc = 1
+            done = False
+            for child in children:
+                status = child.exited()
+                if status == 0 and child.name == "learner":
+                    log.info("the learner reached its --total-env-steps; stopping the run")
+                    done = True
+                elif status is not None and child.restarts == 0 and now - child.started < START_S:
+                    log.error("%s failed to start (status %d); stopping the run", child.name, status)
+                    done, rc = True, 1
+                elif status is not None:
+                    wait = child.schedule_restart(now)
+                    log.error("%s exited with status %d; restart %d in %.0f s", child.name,
+                              status, child.restarts, wait)
+                elif child.restart_at is not None and now >= child.restart_at:
+                    child.restart_at = None
+                    child.start()
+                    log.info("%s restarted (restart %d)", child.name, child.restarts)
+            if done:
                 break
     finally:
         log.info("stopping every service")
-        stop_all(procs)
+        stop_all(children)
     return rc

@@ -12,8 +12,6 @@ from pathlib import Path
 
 from torch.utils.tensorboard import SummaryWriter
 
-from proto.messages import Episode
-
 log = logging.getLogger("learner")
 
 RATES = {"env_steps": "env_steps_per_s", "transitions": "transitions_per_s",
@@ -28,6 +26,7 @@ class MetricsLog:
         run_dir.mkdir(parents=True, exist_ok=True)
         self.path = run_dir / "metrics.jsonl"
         self._file = self.path.open("a", buffering=1)  # a resumed run appends
+        self._episodes = (run_dir / "episodes.jsonl").open("a", buffering=1)
         self._tb = SummaryWriter(log_dir=str(run_dir))
         self._prev = {"time": now, **{k: counters[k] for k in RATES}}
 
@@ -35,10 +34,13 @@ class MetricsLog:
         rows = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(settings).items())
         self._tb.add_text("settings", f"|setting|value|\n|-|-|\n{rows}")
 
-    def episodes(self, episodes: list[Episode], env_steps: int) -> None:
+    def episodes(self, episodes: list[dict]) -> None:
+        """One episodes.jsonl row per finished episode (with the run's env steps when it
+        arrived), and its score and length in TensorBoard."""
         for e in episodes:
-            self._tb.add_scalar("charts/episodic_return", e.score, env_steps)
-            self._tb.add_scalar("charts/episode_length", e.length, env_steps)
+            self._episodes.write(json.dumps(e) + "\n")
+            self._tb.add_scalar("charts/episodic_return", e["score"], e["env_steps"])
+            self._tb.add_scalar("charts/episode_length", e["length"], e["env_steps"])
 
     def record(self, now: float, counters: dict) -> dict:
         """Write the row of the window since the previous call; returns the row."""
@@ -81,6 +83,7 @@ class MetricsLog:
 
     def close(self) -> None:
         self._file.close()
+        self._episodes.close()
         self._tb.close()
 
 

@@ -1,7 +1,9 @@
 """What the learner hears from the actors and the replay, kept for its log."""
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
 from collections import deque
 
 import zenoh
@@ -49,7 +51,7 @@ class Monitor:
         self.episodes = carried.get("episodes", 0)
         self.score_max = carried.get("score_max", 0)
         self.recent_scores: deque[int] = deque(carried.get("recent_scores", []), maxlen=10)
-        self.new_episodes: list[Episode] = []  # not yet written to TensorBoard
+        self.new_episodes: list[dict] = []  # not yet written to episodes.jsonl
         self.replay: ReplayStats | None = None
         self._lock = threading.Lock()
 
@@ -73,7 +75,9 @@ class Monitor:
             self.episodes += 1
             self.recent_scores.append(msg.score)
             self.score_max = max(self.score_max, msg.score)
-            self.new_episodes.append(msg)
+            self.new_episodes.append({
+                "time": round(time.time(), 3), "env_steps": sum(c.total for c in self.counts.values()),
+                **dataclasses.asdict(msg)})
 
     def _on_replay(self, msg: ReplayStats, _where: str) -> None:
         with self._lock:
@@ -92,7 +96,7 @@ class Monitor:
         with self._lock:
             return sum(c.total for c in self.counts.values())
 
-    def take_new_episodes(self) -> list[Episode]:
+    def take_new_episodes(self) -> list[dict]:
         with self._lock:
             episodes, self.new_episodes = self.new_episodes, []
             return episodes

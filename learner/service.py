@@ -11,6 +11,7 @@ import torch
 import zenoh
 
 from proto.keys import Keys
+from proto.runs import resumes
 from proto.messages import (Batch, PriorityUpdate, Progress, SampleRequest, WireError, decode,
                             encode)
 from proto.network import QNetwork, to_weights
@@ -97,7 +98,7 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
     run_dir = Path(settings.runs_dir) / settings.run
     ckpt_dir = checkpoint.checkpoint_dir(settings.runs_dir, settings.run)
     trainer = Trainer(settings)
-    resume = settings.resume == "yes" or (settings.resume == "auto" and checkpoint.exists(ckpt_dir))
+    resume = resumes(settings.resume, checkpoint.exists(ckpt_dir))
     restored = checkpoint.load(ckpt_dir, trainer) if resume else {}
     monitor = Monitor(restored.get("fleet"))
     with open_client(settings.router) as session:
@@ -131,6 +132,10 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         def save_checkpoint() -> None:
             checkpoint.save(ckpt_dir, trainer, weights.version, monitor.carried())
 
+        def log_window() -> None:
+            metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
+            metrics.episodes(monitor.take_new_episodes())
+
         next_log = time.monotonic() + settings.log_interval_s
         next_progress = 0.0
         loss_sum, loss_n = 0.0, 0
@@ -152,15 +157,19 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
             now = time.monotonic()
             if now >= next_progress:
                 env_steps = monitor.env_steps()
+                if 0 < settings.total_env_steps <= env_steps:
+                    log.info("learner: %d env steps, --total-env-steps %d reached", env_steps,
+                             settings.total_env_steps)
+                    break
                 progress_pub.put(encode(Progress(env_steps, epsilon_at(settings, env_steps),
                                                  weights.version)))
                 next_progress = now + 1.0
             if now >= next_log:
-                row = metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
-                metrics.episodes(monitor.take_new_episodes(), row["env_steps"])
+                log_window()
                 loss_sum, loss_n = 0.0, 0
                 next_log = now + settings.log_interval_s
         save_checkpoint()
+        log_window()  # the last, shorter window
         token.undeclare()
         metrics.close()
         log.info("learner stopping after %d updates, weights v%d; checkpoint in %s",

@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
+from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
 
-ALGOS = ("dqn", "ddqn", "esarsa")
-LOSSES = ("mse", "huber")
-DEVICES = ("auto", "cpu", "cuda")
+Algo = Literal["dqn", "ddqn", "esarsa"]
+ALGOS = get_args(Algo)
 
 
 @dataclass
@@ -18,11 +19,11 @@ class LearnerSettings:
     """Run id: namespaces every key, and names the folder runs/<run>/ of logs."""
     runs_dir: str = "runs"
     """Folder under which runs/<run>/metrics.jsonl is written."""
-    algo: str = "dqn"
+    algo: Algo = "dqn"
     """Update rule: dqn (max target), ddqn (online argmax, target evaluates), esarsa (expectation under epsilon-greedy)."""
     dueling: bool = False
     """Dueling heads (separate state value and action advantages) on the same trunk."""
-    n_actions: int = 2
+    n_actions: Literal[2, 3] = 2
     """Actions the network scores: 2 (noop, jump) or 3 (noop, jump, duck)."""
     batch_size: int = 16
     """Transitions per gradient step (the paper: 16)."""
@@ -36,7 +37,7 @@ class LearnerSettings:
     """Importance-sampling exponent for batches from a prioritized replay (1: full correction)."""
     priority_eps: float = 1e-3
     """Added to |TD error| so that no transition's priority becomes zero."""
-    loss: str = "mse"
+    loss: Literal["mse", "huber"] = "mse"
     """TD loss: mse (the paper's) or huber (smooth L1)."""
     max_grad_norm: float = 0.0
     """Clip the gradient's global norm to this value (0: no clipping)."""
@@ -52,13 +53,15 @@ class LearnerSettings:
     """Gradient steps between two weight broadcasts."""
     prefetch: int = 4
     """Batches requested ahead of training, so the learner never waits on the network."""
+    total_env_steps: int = 0
+    """Stop the run (checkpoint, then exit 0) once the actors have made this many env steps (0: never)."""
     log_interval_s: float = 10.0
     """Seconds between two lines of the learner log (and rows of metrics.jsonl)."""
     checkpoint_every: int = 5_000
     """Gradient steps between two checkpoints (one is also written on SIGTERM)."""
-    resume: str = "no"
+    resume: ResumeMode = "no"
     """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
-    device: str = "auto"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where to train: auto (a GPU where present, else the CPU), cpu or cuda."""
     torch_threads: int = 1
     """CPU threads for torch (actors and browsers need the other cores)."""

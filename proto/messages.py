@@ -129,25 +129,30 @@ class Episode:
     """One finished episode of one actor; ``score`` is the game's own, as shown."""
 
     TYPE: ClassVar[str] = "episode"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
     MAX_BYTES: ClassVar[int] = 1024
 
     actor: str
     score: int
     length: int  # agent steps
     truncated: bool
+    speed: float = 0.0  # the game's speed at the end
+    obstacle: str = ""  # what the dino ran into ("" when truncated)
 
     def fields(self) -> dict:
         return {"actor": self.actor, "score": self.score, "length": self.length,
-                "truncated": self.truncated}
+                "truncated": self.truncated, "speed": self.speed, "obstacle": self.obstacle}
 
     @classmethod
     def from_fields(cls, d: dict) -> "Episode":
-        truncated = d.get("truncated")
+        truncated, obstacle = d.get("truncated"), d.get("obstacle")
         if not isinstance(truncated, bool):
             raise WireError("bad_field_type", "truncated")
+        if not isinstance(obstacle, str) or len(obstacle) > MAX_ID_LEN:
+            raise WireError("bad_field_type", "obstacle")
         return cls(_ident(d.get("actor"), "actor"), _int(d.get("score"), "score"),
-                   _int(d.get("length"), "length"), truncated)
+                   _int(d.get("length"), "length"), truncated, _float(d.get("speed"), "speed"),
+                   obstacle)
 
 
 @dataclass

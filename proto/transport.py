@@ -7,6 +7,7 @@ import os
 import threading
 import time
 from collections import Counter
+from dataclasses import dataclass
 from typing import Callable
 
 import zenoh
@@ -124,8 +125,15 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
     return callback
 
 
-def run_router(listen: str, stop: threading.Event) -> None:
-    """Run a Zenoh router on ``listen`` until ``stop`` is set."""
+@dataclass
+class RouterSettings:
+    listen: str = DEFAULT_ROUTER
+    """Endpoint to listen on (tcp/0.0.0.0:7447 lets other machines in)."""
+
+
+def run_router(settings: RouterSettings, stop: threading.Event) -> None:
+    """Run a Zenoh router on ``settings.listen`` until ``stop`` is set."""
+    listen = settings.listen
     try:
         session = zenoh.open(router_config(listen))
     except zenoh.ZError as exc:

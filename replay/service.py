@@ -11,6 +11,7 @@ import numpy as np
 import zenoh
 
 from proto.keys import Keys
+from proto.runs import resumes
 from proto.messages import (Credit, CreditRequest, PriorityUpdate, ReplayStats, SampleRequest,
                             TransitionChunk, WireError, decode, encode)
 from proto.transport import MSGPACK, Rejections, defended, open_client, status_publisher
@@ -199,7 +200,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
     keys = Keys(settings.run)
     replay = Replay(settings)
     snapshot = Path(settings.runs_dir) / settings.run / "replay" / SNAPSHOT_FILE
-    if settings.resume == "yes" or (settings.resume == "auto" and snapshot.is_file()):
+    if resumes(settings.resume, snapshot.is_file()):
         if not snapshot.is_file():
             raise SnapshotError(f"no replay snapshot at {snapshot}; start without --resume, or "
                                 f"pass the --run and --runs-dir of the run to continue")

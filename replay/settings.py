@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
 
 
@@ -28,7 +29,7 @@ class ReplaySettings:
     """Priority exponent of prioritized sampling (0: uniform)."""
     snapshot_interval_s: float = 600.0
     """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
-    resume: str = "no"
+    resume: ResumeMode = "no"
     """Reload runs/<run>/replay/replay.npz at start: no, yes, or auto (where a snapshot is there)."""
     seed: int = 0
     """Seed of the sampler."""

@@ -49,10 +49,10 @@ def test_bad_environment_variable(env, words):
 def test_resume_modes():
     import argparse
 
-    from cli.settings import RESUME_MODES, add_settings
+    from cli.settings import add_settings
     from replay.settings import ReplaySettings
     parser = argparse.ArgumentParser()
-    add_settings(parser, ReplaySettings, choices={"resume": RESUME_MODES})
+    add_settings(parser, ReplaySettings)
     assert parser.parse_args([]).resume == "no"
     assert parser.parse_args(["--resume"]).resume == "yes", "the flag alone continues the run"
     assert parser.parse_args(["--resume", "auto"]).resume == "auto"

@@ -46,7 +46,7 @@ def weights(draw):
 
 MESSAGES = {
     m.TransitionChunk: chunks(),
-    m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans()),
+    m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans(), f32, st.sampled_from(["", "CACTUS_SMALL", "PTERODACTYL_75"])),
     m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, f32, u32, f32),
     m.Progress: st.builds(m.Progress, u32, f32, u32),
     m.SampleRequest: st.builds(m.SampleRequest, st.integers(1, m.MAX_BATCH), st.integers(1, m.MAX_N_STEP)),

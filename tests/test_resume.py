@@ -41,7 +41,7 @@ def test_dino_up_resume_keeps_inserting_and_training(tmp_path, router_endpoint):
         def growing():
             after = [r for r in _rows(metrics) if r["time"] > before["time"]]
             return [r for r in after if r["transitions"] > before["transitions"]
-                    and r["updates"] > before["updates"]]
+                    and r["updates"] > before["updates"] and r["env_steps"] > before["env_steps"]]
         grown = wait_for(growing, timeout_s=30, every_s=0.5)
         waited = time.monotonic() - resumed_at
     finally:
@@ -51,5 +51,4 @@ def test_dino_up_resume_keeps_inserting_and_training(tmp_path, router_endpoint):
     row = grown[0]
     print(f"inserts and updates grew {waited:.1f} s after the resume")
     assert row["replay_duplicated_chunks"] == before["replay_duplicated_chunks"]
-    assert row["env_steps"] > before["env_steps"], "env steps go on counting"
     assert row["weights_version"] > before["weights_version"]

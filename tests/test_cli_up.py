@@ -1,0 +1,70 @@
+"""dino up is built from the table of services: every field reachable, with its own default."""
+import dataclasses
+
+import pytest
+
+from cli.main import _parser
+from cli.presets import PRESETS
+from cli.services import SERVICES
+from cli.up import OWN, UpSettings, up_settings
+
+
+@pytest.fixture(autouse=True)
+def _no_dino_env(monkeypatch):
+    import os
+    for name in [n for n in os.environ if n.startswith("DINO_")]:
+        monkeypatch.delenv(name)
+
+
+def _up(*argv):
+    argv = ["up", *argv]
+    parser = _parser(argv)
+    return up_settings(parser.parse_args(argv), parser)
+
+
+def test_every_service_field_is_reachable_with_its_own_default():
+    up, services = _up("--actors", "2", "--run", "r")
+    assert set(services) == {"router", "replay", "learner", "actor-0", "actor-1"}
+    for name, settings in services.items():
+        own = type(settings)()
+        for f in dataclasses.fields(settings):
+            if f.name not in OWN:
+                assert getattr(settings, f.name) == getattr(own, f.name), (name, f.name)
+    assert services["actor-1"].id == "actor-1" and services["learner"].run == "r"
+
+
+def test_each_service_field_has_a_flag_of_dino_up():
+    given = {bool: ("true", True), int: ("3", 3), float: ("0.5", 0.5)}
+    for name in ("replay", "learner", "actor"):
+        for f in dataclasses.fields(SERVICES[name].settings):
+            kind = type(getattr(SERVICES[name].settings(), f.name))
+            if f.name in OWN or kind not in given or f.name == "n_actions":
+                continue  # dino up's own, or a choice: checked below
+            text, value = given[kind]
+            _, services = _up(f"--{f.name.replace('_', '-')}", text)
+            assert getattr(services["actor-0" if name == "actor" else name], f.name) == value, f.name
+    _, services = _up("--n-actions", "3", "--algo", "ddqn", "--transport", "selenium")
+    assert services["learner"].n_actions == services["actor-0"].n_actions == 3
+    assert services["learner"].algo == "ddqn" and services["actor-0"].transport == "selenium"
+
+
+def test_up_flags_never_clash_with_its_own():
+    up_fields = {f.name for f in dataclasses.fields(UpSettings)}
+    assert up_fields <= set(OWN) | {"actors", "duration_s"}
+
+
+def test_presets_name_real_fields_and_flags_override_them():
+    fields = {f.name for name in ("replay", "learner", "actor")
+              for f in dataclasses.fields(SERVICES[name].settings)}
+    for preset in PRESETS.values():
+        assert set(preset) <= fields
+    _, paper = _up("--preset", "paper")
+    assert paper["learner"].n_actions == 2 and paper["learner"].batch_size == 16
+    _, mixed = _up("--preset", "paper", "--batch-size", "64")
+    assert mixed["learner"].batch_size == 64 and mixed["learner"].lr == PRESETS["paper"]["lr"]
+
+
+def test_seeds_reach_every_service():
+    _, services = _up("--seed", "3", "--actors", "2")
+    assert services["learner"].seed == services["replay"].seed == 3
+    assert (services["actor-0"].seed, services["actor-1"].seed) == (3000, 3001)
