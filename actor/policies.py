@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from proto.runs import BEST_AGENT, WEIGHTS_FILE
+
 NOOP, JUMP, DUCK = 0, 1, 2
 BASELINES = ("scripted", "random", "always-jump")
 
@@ -111,7 +113,7 @@ class QNetworkPolicy(Policy):
         from .inference import GreedyQ
 
         path = Path(path)
-        file = path / "weights.msgpack" if path.is_dir() else path
+        file = path / WEIGHTS_FILE if path.is_dir() else path
         msg = decode(file.read_bytes(), Weights)
         net = QNetwork.for_arch(msg.arch)
         load_weights(net, msg)
@@ -132,7 +134,9 @@ def make_policy(spec: str, n_actions: int, seed: int = 0) -> Policy:
         return RandomPolicy(n_actions, seed)
     if spec == "always-jump":
         return AlwaysJumpPolicy()
+    if spec == "best":
+        return QNetworkPolicy(BEST_AGENT)
     if not Path(spec).exists():
-        raise FileNotFoundError(f"no policy {spec!r}: name one of {', '.join(BASELINES)} "
-                                "or give a checkpoint (a weights file or a folder with weights.msgpack)")
+        raise FileNotFoundError(f"no policy {spec!r}: name one of {', '.join(BASELINES)}, best, "
+                                f"or give a checkpoint (a weights file or a folder with {WEIGHTS_FILE})")
     return QNetworkPolicy(spec)

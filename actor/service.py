@@ -54,7 +54,7 @@ class _Chunk:
                                self.epsilons[:n].copy())
 
 
-class Policy:
+class EpsilonGreedy:
     """Epsilon-greedy over the newest weights received; weights arrive on Zenoh threads.
 
     It takes the weights of either architecture for its action count (plain or dueling),
@@ -151,7 +151,7 @@ class InsertCredit:
         self._since = None
 
 
-def _fetch_latest(session: zenoh.Session, keys: Keys, policy: Policy) -> None:
+def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> None:
     for reply in session.get(keys.weights_latest, timeout=3.0):
         if reply.ok is not None:
             try:
@@ -165,7 +165,7 @@ def run(settings: ActorSettings, stop: threading.Event) -> None:
     actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
     keys = Keys(settings.run)
     seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)
-    policy = Policy(settings.n_actions, settings.epsilon, np.random.default_rng(seed))
+    policy = EpsilonGreedy(settings.n_actions, settings.epsilon, np.random.default_rng(seed))
     env = ChromeDinoEnv(frame_skip=settings.frame_skip, n_actions=settings.n_actions,
                         max_steps=settings.max_steps or None, transport=settings.transport)
     try:
@@ -177,7 +177,7 @@ def run(settings: ActorSettings, stop: threading.Event) -> None:
 
 
 def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: ChromeDinoEnv,
-          policy: Policy, session: zenoh.Session, stop: threading.Event) -> None:
+          policy: EpsilonGreedy, session: zenoh.Session, stop: threading.Event) -> None:
     session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
     session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
     chunks = reliable_publisher(session, keys.transitions(actor_id))

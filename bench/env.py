@@ -120,14 +120,14 @@ def _count_chunks(router: str, key: str, ready, done, counts) -> None:
 def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -> dict:
     """The actor's loop, as ``dino actor`` runs it: observe, choose, act, publish.
 
-    Choosing is the actor's own ``Policy`` (epsilon 0.05, actor/inference.py); each round
+    Choosing is the actor's own ``EpsilonGreedy`` (epsilon 0.05, actor/inference.py); each round
     is followed by one that chooses with a plain torch forward pass of the same network
     instead (``torch_forward``), the baseline measured in the same run.
     """
     import torch
 
     from actor.env import ChromeDinoEnv
-    from actor.service import Policy
+    from actor.service import EpsilonGreedy
     from proto.keys import Keys
     from proto.messages import TransitionChunk, encode
     from proto.transport import open_client, reliable_publisher
@@ -147,7 +147,7 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
         sub.start()
         if not ready.wait(timeout=60):
             raise RuntimeError("the subscriber did not connect to the router")
-        policy = Policy(2, 0.05, np.random.default_rng(0))
+        policy = EpsilonGreedy(2, 0.05, np.random.default_rng(0))
 
         def torch_forward(obs: np.ndarray) -> int:
             if policy.rng.random() < policy.epsilon:

@@ -2,7 +2,7 @@
 against the same N actors stepping alone, without publishing, measured in the same run.
 
 solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
-           (actor.env) stepped by the actor's epsilon-greedy Policy (actor.service; epsilon
+           (actor.env) stepped by the actor's EpsilonGreedy chooser (actor.service; epsilon
            0.1 as an actor starts); steps/s summed over the N.
 processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0), `dino
            learner` (training) and N `dino actor` processes on this machine; env steps/s
@@ -45,11 +45,11 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
     import torch
 
     from actor.env import ChromeDinoEnv
-    from actor.service import Policy
+    from actor.service import EpsilonGreedy
 
     torch.set_num_threads(1)
     env = ChromeDinoEnv()
-    policy = Policy(int(env.action_space.n), EPSILON, np.random.default_rng(seed))
+    policy = EpsilonGreedy(int(env.action_space.n), EPSILON, np.random.default_rng(seed))
     try:
         obs, _ = env.reset(seed=seed)
         for r in range(rounds):

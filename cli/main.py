@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     # These two parse their own flags (and their own --help).
     if argv[:1] == ["eval"]:
-        from actor.evaluate import main as evaluate
+        from .evaluate import main as evaluate
         return evaluate(argv[1:])
     if argv[:1] == ["bench"] and argv[1:2] and argv[1] in BENCHES:
         import importlib

@@ -15,11 +15,11 @@ import torch
 
 from proto.messages import encode
 from proto.network import to_weights
+from proto.runs import WEIGHTS_FILE
 
 from .trainer import Trainer
 
 STATE_FILE = "learner.pt"
-WEIGHTS_FILE = "weights.msgpack"
 
 
 class CheckpointError(RuntimeError):

@@ -1,7 +1,14 @@
-"""What every service agrees on about a run besides its messages: how it resumes."""
+"""What every service agrees on about a run besides its messages: its files, how it resumes."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal, get_args
+
+WEIGHTS_FILE = "weights.msgpack"
+"""A checkpoint folder's online network, as an encoded Weights message: what any policy
+consumer (an actor, dino eval) reads."""
+BEST_AGENT = Path(__file__).resolve().parent.parent / "results" / "best"
+"""The shipped agent's checkpoint folder (dino eval --policy best)."""
 
 ResumeMode = Literal["no", "yes", "auto"]
 """--resume: start the run afresh, continue it (what it needs must be there), or continue it

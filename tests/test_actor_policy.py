@@ -2,7 +2,7 @@
 import numpy as np
 import torch
 
-from actor.service import Policy
+from actor.service import EpsilonGreedy
 from proto.messages import Weights, encode
 from proto.network import QNetwork, to_weights
 from proto.transport import defended
@@ -19,7 +19,7 @@ def _params(net):
 
 
 def test_switches_to_newer_versions_only():
-    policy = Policy(2, 0.0, np.random.default_rng(0))
+    policy = EpsilonGreedy(2, 0.0, np.random.default_rng(0))
     torch.manual_seed(1)
     v2, v1 = QNetwork(2), QNetwork(2)
     policy.offer(to_weights(v2, 2))
@@ -33,7 +33,7 @@ def test_switches_to_newer_versions_only():
 
 
 def test_rejects_other_architectures_and_corrupt_payloads():
-    policy = Policy(2, 0.0, np.random.default_rng(0))
+    policy = EpsilonGreedy(2, 0.0, np.random.default_rng(0))
     before = _params(policy.net)
     handle = defended(Weights, policy.offer, policy.rejections)
     handle(_Sample(encode(to_weights(QNetwork(3), 5))))
@@ -50,7 +50,7 @@ def test_rejects_other_architectures_and_corrupt_payloads():
 
 
 def test_epsilon_greedy():
-    policy = Policy(2, 1.0, np.random.default_rng(0))
+    policy = EpsilonGreedy(2, 1.0, np.random.default_rng(0))
     obs = np.zeros((4, 80, 80), np.uint8)
     actions = {policy.act(obs) for _ in range(50)}
     assert actions == {0, 1}
@@ -59,7 +59,7 @@ def test_epsilon_greedy():
 
 
 def test_follows_a_dueling_network_and_acts_greedily_in_it():
-    policy = Policy(3, 0.0, np.random.default_rng(0))
+    policy = EpsilonGreedy(3, 0.0, np.random.default_rng(0))
     torch.manual_seed(2)
     dueling = QNetwork(3, dueling=True).eval()
     policy.offer(to_weights(dueling, 4))

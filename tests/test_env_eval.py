@@ -1,10 +1,10 @@
-"""``dino eval`` (actor.evaluate.main) on the real game, with a checkpoint as the policy."""
+"""``dino eval`` (cli.evaluate.main) on the real game, with a checkpoint as the policy."""
 import json
 
 import pytest
 
 from actor.browser import BrowserMissing, check_installed
-from actor.evaluate import main
+from cli.evaluate import main
 from proto.messages import encode
 from proto.network import QNetwork, to_weights
 

@@ -1,16 +1,19 @@
 """``dino eval``: play N seeded episodes with a policy and report the game's scores.
 
-    dino eval --policy scripted|random|always-jump|CHECKPOINT --episodes N --seed S
-              [--max-steps 10000] [--n-actions 2|3] [--record run.gif|run.mp4]
+    dino eval --policy scripted|random|always-jump|best|CHECKPOINT --episodes N --seed S
+              [--max-steps 10000] [--n-actions 2|3] [--record run.gif|run.mp4] [--out eval.json]
 
 Prints one line per episode, then mean, std and max of the score and of the episode
-length (agent steps), and a final JSON line with the same figures. A progress bar goes
-to stderr while it runs. ``--record`` writes one episode (``--record-episode``) as a
-GIF or an MP4 of the whole canvas, at the game's own pace (60 / K frames per second).
+length (agent steps), and a final JSON line with the same figures; ``--out`` also writes
+them to a file, with each episode's score, length, speed and obstacle at its end. A
+progress bar goes to stderr while it runs. ``--record`` writes one episode
+(``--record-episode``) as a GIF or an MP4 of the whole canvas, at the game's own pace
+(60 / K frames per second).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -22,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .browser import CLOCKS, TRANSPORTS, BrowserDied, BrowserMissing
-from .env import GAME_FPS, ChromeDinoEnv
-from .policies import BASELINES, Policy, make_policy
+from actor.browser import CLOCKS, TRANSPORTS, BrowserDied, BrowserMissing
+from actor.env import GAME_FPS, ChromeDinoEnv
+from actor.policies import BASELINES, Policy, make_policy
+from proto.runs import WEIGHTS_FILE
 
 GIF_MAX_FRAMES = 900  # a GIF keeps the last this many frames, 60 s at K=4 (an MP4: all)
 
@@ -37,6 +41,8 @@ class EpisodeResult:
     frames: int
     truncated: bool
     seconds: float
+    speed: float  # the game's speed at the end
+    obstacle: str  # what the dino ran into ("" when truncated)
 
 
 class Recorder:
@@ -90,7 +96,7 @@ class Recorder:
                 raise RuntimeError(f"cannot write a GIF to {self.path}")
 
 
-class Progress:
+class ProgressBar:
     """A one-line progress bar on stderr (only where stderr is a terminal)."""
 
     def __init__(self, total: int, enabled: bool | None = None) -> None:
@@ -125,7 +131,7 @@ class Progress:
 
 def run_episodes(env: ChromeDinoEnv, policy: Policy, episodes: int, seed: int,
                  recorder: Recorder | None = None, record_episode: int = 0,
-                 progress: Progress | None = None, on_episode=None) -> list[EpisodeResult]:
+                 progress: ProgressBar | None = None, on_episode=None) -> list[EpisodeResult]:
     """Play ``episodes`` episodes; the first reset is seeded with ``seed``."""
     results = []
     for ep in range(episodes):
@@ -144,7 +150,9 @@ def run_episodes(env: ChromeDinoEnv, policy: Policy, episodes: int, seed: int,
             if progress is not None:
                 progress.show(ep, steps, info["score"])
         result = EpisodeResult(ep, int(info["score"]), steps, int(info.get("frame", 0)),
-                               bool(truncated), round(time.perf_counter() - start, 3))
+                               bool(truncated), round(time.perf_counter() - start, 3),
+                               round(float(info.get("speed", 0.0)), 3),
+                               info.get("crashed_into", ""))
         results.append(result)
         if on_episode is not None:
             on_episode(result)
@@ -172,8 +180,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dino eval", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", default="scripted",
-                   help=f"{', '.join(BASELINES)}, or a checkpoint: a Weights file or a folder "
-                        "holding weights.msgpack (default: scripted)")
+                   help=f"{', '.join(BASELINES)}, best (the shipped agent), or a checkpoint: a "
+                        f"Weights file or a folder holding {WEIGHTS_FILE} (default: scripted)")
     p.add_argument("--episodes", type=int, default=10, help="episodes to play (default: 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first reset (default: 0)")
     p.add_argument("--max-steps", type=int, default=10_000,
@@ -187,6 +195,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="write one episode as a .gif or .mp4")
     p.add_argument("--record-episode", type=int, default=0,
                    help="which episode to record, counted from 0 (default: 0)")
+    p.add_argument("--out", metavar="PATH", default=None,
+                   help="also write the final JSON (with every episode) to this file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 
@@ -223,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"policy {policy.name}, {args.episodes} episode(s) from seed {args.seed}, "
               f"K={args.frame_skip}, {n_actions} actions, cap {args.max_steps or 'none'} steps, "
               f"{args.clock} clock over {args.transport}", flush=True)
-        progress = Progress(args.episodes, enabled=False if args.no_progress else None)
+        progress = ProgressBar(args.episodes, enabled=False if args.no_progress else None)
 
         def report(r: EpisodeResult) -> None:
             progress.clear()
@@ -252,10 +262,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{s['truncated']} of {s['episodes']} truncated | {s['steps_per_s']} steps/s")
     if recorder is not None:
         print(f"recorded episode {args.record_episode} ({recorder.kept} frames) to {args.record}")
-    print(json.dumps({"policy": args.policy, "seed": args.seed, "n_actions": n_actions,
-                      "frame_skip": args.frame_skip, "max_steps": args.max_steps, **s,
-                      "scores": [r.score for r in results],
-                      "lengths": [r.steps for r in results]}))
+    summary = {"policy": args.policy, "weights_version": getattr(policy, "version", None),
+               "seed": args.seed, "n_actions": n_actions, "frame_skip": args.frame_skip,
+               "max_steps": args.max_steps, **s, "scores": [r.score for r in results],
+               "lengths": [r.steps for r in results],
+               "results": [dataclasses.asdict(r) for r in results]}
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if k != "results"}))
     return 0
 
 
