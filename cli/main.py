@@ -18,6 +18,7 @@ COMMANDS = {
     "up": "run router, replay, learner and N actors on this machine",
     **{name: service.help for name, service in SERVICES.items()},
     "eval": "play seeded episodes with a policy (scripted, random, always-jump or a checkpoint)",
+    "report": "regenerate docs/results.md and its figures from run folders",
     "bench": "run a benchmark; it prints a final JSON line",
 }
 
@@ -73,10 +74,13 @@ def _parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    # These two parse their own flags (and their own --help).
+    # These parse their own flags (and their own --help).
     if argv[:1] == ["eval"]:
         from .evaluate import main as evaluate
         return evaluate(argv[1:])
+    if argv[:1] == ["report"]:
+        from .report import main as report
+        return report(argv[1:])
     if argv[:1] == ["bench"] and argv[1:2] and argv[1] in BENCHES:
         import importlib
         return importlib.import_module(f"bench.{argv[1]}").main(argv[2:])

@@ -1,0 +1,187 @@
+"""``dino report RUN_DIR... [--out docs/results]``: the results, regenerated from the runs.
+
+Writes ``<out>.md`` (the paper's Table 1 with our additions, the paper's comparison
+answered from the seeds' spread, what limited each run and where its agent dies) and PNG
+figures in ``<out>/``. Every number comes from the run folders' files; none is typed in.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from .runs import Run, group
+
+PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
+PAPER_TABLE_1 = ("| | Expected SARSA | DQN | DDQN |\n|---|---|---|---|\n"
+                 "| timesteps | 300,990 | 429,400 | 260,861 |\n| max score | 405 | 2,351 | 2,800 |\n"
+                 "| episodes | 4,114 | 2,295 | 2,647 |\n"
+                 "| avg episode length (steps) | 73.16 | 187.10 | 98.54 |")
+
+
+def _spread(values, digits: int = 0) -> str:
+    v = np.array([x for x in values if x is not None and np.isfinite(x)], float)
+    if not len(v):
+        return "-"
+    fmt = f"{{:,.{digits}f}}"
+    return fmt.format(v.mean()) if len(v) == 1 else f"{fmt.format(v.mean())} ± {fmt.format(v.std())}"
+
+
+def run_summary(run: Run) -> dict:
+    best = run.best_episode()
+    lengths = [e["length"] for e in run.episodes]
+    ev = run.evaluation or {}
+    return {
+        "timesteps_to_max": best["env_steps"] if best else None,
+        "max_score": best["score"] if best else None,
+        "episodes": len(run.episodes),
+        "avg_length": float(np.mean(lengths)) if lengths else None,
+        "wall_min": run.wall_s / 60,
+        "env_steps": run.env_steps,
+        "eval_mean": ev.get("score_mean"), "eval_std": ev.get("score_std"),
+        "eval_max": ev.get("score_max"), "eval_capped": ev.get("truncated"),
+        "eval_episodes": ev.get("episodes"),
+    }
+
+
+def table_1(groups: dict[str, list[Run]]) -> str:
+    rows = ["| configuration | seeds | preset | timesteps to max score | max score | episodes | "
+            "avg episode length | wall time (min) | env steps | greedy eval mean | eval std | "
+            "eval max | eval episodes at the cap |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, runs in groups.items():
+        s = [run_summary(r) for r in runs]
+        col = lambda k: [x[k] for x in s]  # noqa: E731
+        evals = [x for x in s if x["eval_mean"] is not None]
+        capped = (f"{sum(x['eval_capped'] for x in evals)} of {sum(x['eval_episodes'] for x in evals)}"
+                  if evals else "-")
+        eval_cells = (f"{_spread(col('eval_mean'))} | {_spread(col('eval_std'))} | "
+                      f"{max(x['eval_max'] for x in evals):,} | {capped}") if evals else "- | - | - | -"
+        rows.append(
+            f"| {label} | {len(runs)} | {', '.join(sorted({r.preset for r in runs}))} | "
+            f"{_spread(col('timesteps_to_max'))} | {_spread(col('max_score'))} | "
+            f"{_spread(col('episodes'))} | {_spread(col('avg_length'), 1)} | "
+            f"{_spread(col('wall_min'), 1)} | {_spread(col('env_steps'))} | {eval_cells} |")
+    return "\n".join(rows)
+
+
+def per_run_table(runs: list[Run]) -> str:
+    """Each run: what it reached and what limited it (medians over its log windows)."""
+    rows = ["| run | configuration | seed | env steps | wall (min) | env steps/s | updates/s | "
+            "samples per insert | max score | greedy eval mean (max) |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        ev = r.evaluation
+        greedy = f"{ev['score_mean']:,.0f} ({ev['score_max']:,})" if ev else "-"
+        rows.append(
+            f"| {r.name} | {r.label} | {r.seed} | {r.env_steps:,} | {r.wall_s / 60:.1f} | "
+            f"{np.nanmedian(r.column('env_steps_per_s')):.0f} | "
+            f"{np.nanmedian(r.column('updates_per_s')):.1f} | "
+            f"{_median_or_dash(r.column('samples_per_insert'))} | "
+            f"{run_summary(r)['max_score'] or 0:,} | "
+            f"{greedy} |")
+    return "\n".join(rows)
+
+
+def _median_or_dash(values: np.ndarray) -> str:
+    v = values[np.isfinite(values)]
+    return f"{np.median(v):.2f}" if len(v) else "-"
+
+
+def deaths_table(runs: list[Run], last: int = 100) -> str:
+    """Where agents die: the obstacle and the game's speed at the end, in the greedy
+    evaluation and in the last ``last`` training episodes."""
+    rows = ["| run | where | episodes | ended by | crashed into (count) | speed at the end (median) |",
+            "|---|---|---|---|---|---|"]
+    for r in runs:
+        sets = [("training, last %d" % last, r.episodes[-last:])]
+        if r.evaluation and r.evaluation.get("results"):
+            sets.insert(0, ("greedy eval", r.evaluation["results"]))
+        for where, episodes in sets:
+            if not episodes:
+                continue
+            crashes = Counter(e.get("obstacle") or "?" for e in episodes if not e["truncated"])
+            capped = sum(e["truncated"] for e in episodes)
+            speeds = [e.get("speed", 0.0) for e in episodes]
+            rows.append(f"| {r.name} | {where} | {len(episodes)} | "
+                        f"{sum(crashes.values())} crashes, {capped} truncated | "
+                        f"{', '.join(f'{k} {v}' for k, v in crashes.most_common()) or '-'} | "
+                        f"{np.median(speeds):.2f} |")
+    return "\n".join(rows)
+
+
+def paper_comparison(groups: dict[str, list[Run]]) -> str:
+    """Does DDQN beat DQN, and does Expected SARSA lag, as the paper found? From the seeds."""
+    have = {a: groups[a] for a in PAPER_ALGOS if a in groups}
+    if "dqn" not in have or len(have) < 2:
+        return "The paper's comparison needs runs of dqn and ddqn or esarsa with the paper preset."
+    lines = []
+
+    def stats(runs, key):
+        v = np.array([run_summary(r)[key] for r in runs if run_summary(r)[key] is not None], float)
+        return v
+
+    for other, claim in (("ddqn", "DDQN beats DQN"), ("esarsa", "Expected SARSA lags DQN")):
+        if other not in have:
+            continue
+        for key, what in (("eval_mean", "greedy evaluation mean"), ("max_score", "best training score")):
+            a, b = stats(have["dqn"], key), stats(have[other], key)
+            if not len(a) or not len(b):
+                continue
+            apart = abs(a.mean() - b.mean()) > (a.std() + b.std())
+            higher = "higher" if b.mean() > a.mean() else "lower"
+            verdict = (f"{other} is {higher}, by more than the seeds' spread" if apart else
+                       f"the difference is within the seeds' spread: not distinguishable with "
+                       f"{min(len(a), len(b))} seeds")
+            lines.append(f"- **{claim}?** {what}: dqn {a.mean():,.0f} ± {a.std():,.0f} "
+                         f"({len(a)} seeds), {other} {b.mean():,.0f} ± {b.std():,.0f} "
+                         f"({len(b)} seeds): {verdict}.")
+    return "\n".join(lines)
+
+
+def write_report(runs: list[Run], out: Path) -> Path:
+    from . import plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    groups = group(runs)
+    figures = plots.draw_all(runs, groups, out)
+    md = out.with_suffix(".md")
+    rel = out.name
+    parts = [
+        "# Results",
+        f"Regenerated by `dino report` from {len(runs)} run folder(s): "
+        f"{', '.join(f'`{r.name}`' for r in runs)}. Every figure here comes from their "
+        "`metrics.jsonl`, `episodes.jsonl`, `run.json` and `eval.json`; scores are the game's "
+        "own. Configurations are named by their algorithm and every setting that differs from "
+        "the paper's hyperparameters; `±` is the standard deviation over seeds.",
+        "## Table 1: the paper's, with ours",
+        "The paper's (about 8 hours per algorithm, real-time game):", PAPER_TABLE_1,
+        "Ours (timesteps to max score: env steps when the best training episode ended):",
+        table_1(groups),
+        "## The paper's comparison", paper_comparison(groups),
+        "## Each run: how far it got, and what limited it", per_run_table(runs),
+        "## Where the agent dies", deaths_table(runs),
+        "## Figures",
+        *[f"![{title}]({rel}/{name})\n\n*{title}*" for name, title in figures],
+    ]
+    md.write_text("\n\n".join(parts) + "\n")
+    return md
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="dino report", description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders (runs/<run> or results/<run>)")
+    p.add_argument("--out", default="docs/results",
+                   help="folder of the figures; the report is <out>.md (default: docs/results)")
+    args = p.parse_args(argv)
+    try:
+        runs = [Run.load(path) for path in args.runs]
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"dino report: error: {exc}", file=sys.stderr)
+        return 2
+    md = write_report(runs, Path(args.out))
+    print(f"wrote {md} and its figures in {args.out}/")
+    return 0

@@ -1,0 +1,118 @@
+"""A finished (or running) run, read back from its folder: what ``dino report`` is made of.
+
+A run folder holds ``metrics.jsonl`` (one row per learner log window), ``episodes.jsonl``
+(one row per finished episode), ``run.json`` (each session's command, code version,
+machine and settings) and, once evaluated, ``eval.json`` (``dino eval --out``).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .presets import PRESETS
+from .services import SERVICES
+
+# Settings that say how a run was carried out, not what was trained: they do not name a
+# configuration.
+NOT_CONFIG = {"router", "run", "runs_dir", "resume", "seed", "id", "device", "torch_threads",
+              "log_interval_s", "checkpoint_every", "snapshot_interval_s", "stats_interval_s",
+              "total_env_steps", "prefetch", "transport", "max_steps"}
+EVAL_FILE = "eval.json"
+
+
+def _jsonl(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def config_label(settings: dict) -> str:
+    """A configuration's name: its algorithm, then each setting that differs from the
+    paper's (the paper's own hyperparameters are the reference every label is read against)."""
+    paper = {**{f: v for name in ("replay", "learner", "actor")
+                for f, v in _defaults(name).items()}, **PRESETS["paper"]}
+    merged = {**settings.get("actor-0", {}), **settings.get("replay", {}), **settings.get("learner", {})}
+    diffs = []
+    for name, value in sorted(merged.items()):
+        if name in NOT_CONFIG or name == "algo" or paper.get(name) == value:
+            continue
+        diffs.append(name if value is True else f"{name}={value}")
+    return ", ".join([merged.get("algo", "?"), *diffs])
+
+
+def _defaults(service: str) -> dict:
+    import dataclasses
+    return dataclasses.asdict(SERVICES[service].settings())
+
+
+@dataclass
+class Run:
+    name: str
+    path: Path
+    metrics: list[dict]
+    episodes: list[dict]
+    sessions: list[dict]
+    evaluation: dict | None
+    label: str = ""
+    seed: int = 0
+    preset: str = ""
+    wall: np.ndarray = field(default_factory=lambda: np.zeros(0))  # training seconds at each row
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Run":
+        path = Path(path)
+        metrics = _jsonl(path / "metrics.jsonl")
+        if not metrics:
+            raise ValueError(f"{path}: no metrics.jsonl rows; is this a run folder?")
+        record = json.loads((path / "run.json").read_text()) if (path / "run.json").is_file() \
+            else {"sessions": []}
+        sessions = record["sessions"]
+        settings = sessions[0]["settings"] if sessions else {}
+        evaluation = json.loads((path / EVAL_FILE).read_text()) if (path / EVAL_FILE).is_file() else None
+        run = cls(path.name, path, metrics, _jsonl(path / "episodes.jsonl"), sessions, evaluation,
+                  label=config_label(settings) if settings else path.name,
+                  seed=settings.get("learner", {}).get("seed", 0),
+                  preset=sessions[0].get("preset", "?") if sessions else "?")
+        # Training time is the sum of the log windows: the gaps between resumed sessions,
+        # when nothing ran, do not count.
+        run.wall = np.cumsum([r["window_s"] for r in metrics])
+        return run
+
+    def column(self, key: str) -> np.ndarray:
+        return np.array([np.nan if r.get(key) is None else r[key] for r in self.metrics], float)
+
+    @property
+    def env_steps(self) -> int:
+        return int(self.metrics[-1]["env_steps"])
+
+    @property
+    def wall_s(self) -> float:
+        return float(self.wall[-1])
+
+    def episode_wall(self) -> np.ndarray:
+        """Training seconds at which each episode arrived (from the rows around it)."""
+        times = np.array([r["time"] for r in self.metrics])
+        return np.interp([e["time"] for e in self.episodes], times, self.wall)
+
+    def scores(self) -> np.ndarray:
+        return np.array([e["score"] for e in self.episodes], float)
+
+    def epochs(self, size: int = 10) -> np.ndarray:
+        """Mean score of each consecutive ``size`` episodes (the paper's "epoch")."""
+        s = self.scores()
+        n = len(s) // size
+        return s[:n * size].reshape(n, size).mean(axis=1) if n else np.zeros(0)
+
+    def best_episode(self) -> dict | None:
+        return max(self.episodes, key=lambda e: e["score"]) if self.episodes else None
+
+
+def group(runs: list[Run]) -> dict[str, list[Run]]:
+    """Runs by configuration, in the order first seen; seeds of one configuration together."""
+    out: dict[str, list[Run]] = {}
+    for run in runs:
+        out.setdefault(run.label, []).append(run)
+    return out

@@ -1,0 +1,76 @@
+"""dino report on small run folders built here: every number in it comes from their files."""
+import dataclasses
+import json
+import re
+
+from cli.report import main
+from cli.services import SERVICES
+
+
+def _settings(algo: str, seed: int, **learner) -> dict:
+    s = {name: dataclasses.asdict(SERVICES[name].settings()) for name in ("replay", "learner")}
+    s["actor-0"] = dataclasses.asdict(SERVICES["actor"].settings())
+    s["learner"].update(algo=algo, seed=seed, **learner)
+    s["replay"]["seed"] = seed
+    return s
+
+
+def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, **learner):
+    """A run of 10 log windows of 10 s, ``n_episodes`` episodes, its best one known."""
+    d = root / name
+    d.mkdir()
+    rows = [{"time": 1000.0 + 10 * i, "window_s": 10.0, "env_steps": 1000 * (i + 1),
+             "env_steps_per_s": 100.0, "updates": 50 * (i + 1), "updates_per_s": 5.0,
+             "samples_per_insert": 1.0} for i in range(10)]
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    episodes = []
+    for i in range(n_episodes):
+        score = best_score if i == n_episodes // 2 else 50 + i
+        episodes.append({"time": 1000.0 + 100 * i / n_episodes, "env_steps": 250 * (i + 1),
+                         "actor": "actor-0", "score": score, "length": 20 + i, "truncated": False,
+                         "speed": 6.0 + i / 10, "obstacle": "CACTUS_SMALL" if i % 2 else "PTERODACTYL_75"})
+    (d / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in episodes))
+    preset = "paper" if not learner else "best"
+    (d / "run.json").write_text(json.dumps({"sessions": [{
+        "command": f"dino up --algo {algo} --seed {seed}", "preset": preset, "git_commit": "abc",
+        "machine": {"cpu": "test"}, "started": "2026-12-16", "settings": _settings(algo, seed, **learner)}]}))
+    if eval_mean is not None:
+        results = [{"score": eval_mean + d_, "steps": 100, "truncated": False, "speed": 9.0,
+                    "obstacle": "CACTUS_LARGE"} for d_ in (-10, 10)]
+        (d / "eval.json").write_text(json.dumps({
+            "score_mean": eval_mean, "score_std": 10.0, "score_max": eval_mean + 10,
+            "episodes": 2, "truncated": 0, "results": results}))
+    return d
+
+
+def test_report_from_run_folders(tmp_path):
+    runs = [_run(tmp_path, "dqn-0", "dqn", 0, 900, eval_mean=500),
+            _run(tmp_path, "dqn-1", "dqn", 1, 1100, eval_mean=700),
+            _run(tmp_path, "ddqn-0", "ddqn", 0, 3000, eval_mean=2000),
+            _run(tmp_path, "ddqn-1", "ddqn", 1, 3200, eval_mean=2200),
+            _run(tmp_path, "esarsa-0", "esarsa", 0, 400, n_episodes=30),
+            _run(tmp_path, "best-0", "ddqn", 0, 9000, dueling=True, n_step=3)]
+    out = tmp_path / "results"
+    assert main([str(r) for r in runs] + ["--out", str(out)]) == 0
+    md = (tmp_path / "results.md").read_text()
+    for png in ("score.png", "figure3.png", "figure4.png", "figure5.png", "throughput.png"):
+        assert (out / png).stat().st_size > 1000, png
+        assert f"(results/{png})" in md
+    table = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+             for line in md.splitlines() if line.startswith("| ") and "configuration" not in line}
+    # dqn: max scores 900 and 1100 at episode 20 (env steps 250 * 21), evals 500 and 700.
+    assert table["dqn"][:5] == ["2", "paper", "5,250 ± 0", "1,000 ± 100", "40 ± 0"]
+    assert table["dqn"][8:11] == ["600 ± 100", "10 ± 0", "710"]
+    assert table["ddqn, dueling, n_step=3"][3] == "9,000" and table["ddqn, dueling, n_step=3"][1] == "best"
+    assert table["esarsa"][4] == "30" and table["esarsa"][8] == "-"
+    # The paper's comparison, answered from the seeds' spread.
+    assert re.search(r"DDQN beats DQN\?\*\* greedy evaluation mean: dqn 600 ± 100 \(2 seeds\), "
+                     r"ddqn 2,100 ± 100 \(2 seeds\): ddqn is higher, by more than the seeds' spread", md)
+    assert "Expected SARSA lags DQN?** best training score" in md
+    # Where agents die, counted from the episodes.
+    assert "| dqn-0 | greedy eval | 2 | 2 crashes, 0 truncated | CACTUS_LARGE 2 | 9.00 |" in md
+
+
+def test_report_rejects_a_folder_that_is_no_run(tmp_path, capsys):
+    assert main([str(tmp_path)]) == 2
+    assert "no metrics.jsonl" in capsys.readouterr().err
