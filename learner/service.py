@@ -12,10 +12,11 @@ import zenoh
 
 from proto.keys import Keys
 from proto.runs import resumes
-from proto.messages import (Batch, PriorityUpdate, Progress, SampleRequest, WireError, decode,
-                            encode)
+from proto.messages import (UNKNOWN_ACTION, Batch, PriorityUpdate, Progress, SampleRequest,
+                            WireError, decode, encode)
 from proto.network import QNetwork, to_weights
-from proto.transport import MSGPACK, open_client, reliable_publisher, status_publisher
+from proto.transport import (MSGPACK, Rejections, open_client, reliable_publisher,
+                             status_publisher)
 
 from . import checkpoint
 from .metrics import MetricsLog
@@ -32,13 +33,15 @@ class Prefetcher:
     RATE_LIMITED_WAIT_S = 0.005
 
     def __init__(self, session: zenoh.Session, keys: Keys, settings: LearnerSettings,
-                 stop: threading.Event) -> None:
+                 stop: threading.Event, rejections: Rejections) -> None:
         self.batches: queue.Queue[Batch] = queue.Queue(maxsize=settings.prefetch)
         self.waiting_for_data = True
         self.rate_limited = 0  # requests the replay's rate limiter told to wait
         self._querier = session.declare_querier(keys.sample, timeout=5.0)
         self._request = encode(SampleRequest(settings.batch_size, settings.n_step))
         self._stop = stop
+        self._n_actions = settings.n_actions
+        self._rejections = rejections
         self.thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
 
     def _fetch(self) -> Batch | None:
@@ -46,9 +49,13 @@ class Prefetcher:
             if reply.ok is None:
                 continue
             try:
-                return decode(reply.ok.payload.to_bytes(), Batch)
+                batch = decode(reply.ok.payload.to_bytes(), Batch)
+                known = batch.next_actions[batch.next_actions != UNKNOWN_ACTION]
+                if len(batch) and max(batch.actions.max(), known.max(initial=0)) >= self._n_actions:
+                    raise WireError("bad_field_value", f"an action not below {self._n_actions}")
+                return batch
             except WireError as exc:
-                log.warning("replay sent a bad batch (%s)", exc.reason)
+                self._rejections.add(exc.reason, "replay/sample")
         return None
 
     def _run(self) -> None:
@@ -106,7 +113,7 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         weights = WeightsBroadcaster(session, keys, restored.get("weights_version", 0))
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
-        prefetch = Prefetcher(session, keys, settings, stop)
+        prefetch = Prefetcher(session, keys, settings, stop, monitor.rejections)
         priorities_pub = reliable_publisher(session, keys.priorities)
         prefetch.thread.start()
         token = session.liveliness().declare_token(keys.alive("learner", "0"))

@@ -1,17 +1,18 @@
-"""Versioned msgpack messages exchanged by the services, with defended decoders.
+"""Every message the services exchange, each declared once (``proto.schema``).
 
-Every message is a msgpack map with ``t`` (message type) and ``v`` (version) plus its
-fields. ``decode`` checks size, type, version, field types and array sizes before it
-builds anything, and raises ``WireError`` with a short reason otherwise.
+Every payload is a msgpack map with ``t`` (message type) and ``v`` (its version) plus the
+fields below. ``decode`` checks the size, the map, ``t``, ``v`` and every field against
+its declaration before it builds anything, and raises ``WireError`` with a short reason
+otherwise. ``proto/README.md``'s field tables are generated from these declarations
+(``python -m proto.doc``).
 """
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass, field
-from typing import Any, ClassVar
 
 import msgpack
-import numpy as np
+
+from .schema import Array, Bool, Counts, Field, Float, Int, Str, WireError, build, from_wire, to_wire
 
 FRAME_H = 80
 FRAME_W = 80
@@ -22,462 +23,194 @@ STACK = 4
 MAX_CHUNK_STEPS = 1024
 MAX_BATCH = 4096
 MAX_N_STEP = 16
-MAX_ID_LEN = 64
+MAX_ACTIONS = 3  # 0 noop, 1 jump, 2 duck
+UNKNOWN_ACTION = 255
+KB = 1024
+SMALL_BYTES = KB  # every message without arrays
+STATS_BYTES = 256 * KB
+
+REASONS = ("too_large", "not_msgpack", "not_a_map", "wrong_type", "wrong_version",
+           "bad_field_type", "bad_field_value", "bad_shape", "bad_checksum", "wrong_actor",
+           "empty", "handler_error", "wrong_arch")
+"""Every rejection reason a receiver counts (wrong_arch: at the actor only)."""
+
+ACTOR = Field("actor", Str(1, 64, ident=True), "actor id, unique in the run")
+EPSILON = Float(0.0, 1.0)
 
 
-class WireError(ValueError):
-    """A payload that is not a valid message. ``reason`` is a short, countable label."""
-
-    def __init__(self, reason: str, detail: str = "") -> None:
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
+def _steps(lo: int, hi: int, of: str, doc: str) -> Field:
+    return Field("n", Int(lo, hi), doc, size_of=lambda m: len(getattr(m, of)))
 
 
-def _array(raw: Any, dtype: str, count: int, name: str) -> np.ndarray:
-    if not isinstance(raw, bytes):
-        raise WireError("bad_field_type", name)
-    dt = np.dtype(dtype)
-    if len(raw) != count * dt.itemsize:
-        raise WireError("bad_shape", f"{name}: {len(raw)} bytes for {count} x {dtype}")
-    return np.frombuffer(raw, dtype=dt)
+TransitionChunk = build("TransitionChunk", "chunk", 2, MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4 * KB,
+        "Consecutive steps of one actor; each 80x80 frame crosses the wire once.", [
+    ACTOR,
+    Field("incarnation", Int(), "the actor process's life: chosen at process start, larger "
+          "than every earlier incarnation of the same id (its start time in ns since the "
+          "Unix epoch), constant until the process ends"),
+    Field("seq", Int(), "chunk sequence number within the incarnation, 0, 1, 2, ..."),
+    Field("policy_version", Int(), "weights version the actor used for these steps"),
+    _steps(1, MAX_CHUNK_STEPS, "first", "steps in the chunk"),
+    Field("frames", Array("u1", ("n", FRAME_H, FRAME_W)), "the frame observed after each step's action"),
+    Field("first", Array("u1", ("n",), 0, 1), "1 marks the reset frame of a new episode"),
+    Field("actions", Array("u1", ("n",), 0, MAX_ACTIONS - 1), "0 noop, 1 jump, 2 duck"),
+    Field("rewards", Array("<f4", ("n",)), "+0.1 alive, -1 crash"),
+    Field("terminals", Array("u1", ("n",), 0, 1), "1 if the game ended (crash) at this step"),
+    Field("epsilons", Array("<f4", ("n",), 0.0, 1.0), "the epsilon that chose each action"),
+], {"__len__": lambda self: len(self.first)})
 
+Episode = build("Episode", "episode", 2, SMALL_BYTES,
+        "One finished episode of one actor.", [
+    ACTOR,
+    Field("score", Int(), "the game's own score, as shown on screen"),
+    Field("length", Int(), "agent steps"),
+    Field("truncated", Bool(), "ended by a step cap or a browser restart, not a crash"),
+    Field("speed", Float(0.0), "the game's speed at the end", 0.0),
+    Field("obstacle", Str(0, 64), "what the dino ran into: `CACTUS_SMALL`, `CACTUS_LARGE` or "
+          "`PTERODACTYL_<y>` (its height, 50, 75 or 100); empty when truncated", ""),
+])
 
-def _raw(a: np.ndarray, dtype) -> bytes:
-    """The little-endian, row-major bytes of an array, as they travel."""
-    return np.ascontiguousarray(a, dtype).tobytes()
+ActorStatus = build("ActorStatus", "actor_status", 2, SMALL_BYTES,
+        "An actor's cumulative counters, published about once a second.", [
+    ACTOR,
+    Field("incarnation", Int(), "as in its chunks; the counters start again with each"),
+    Field("env_steps", Int(), "steps since the process started"),
+    Field("episodes", Int(), "episodes since the process started"),
+    Field("policy_version", Int(), "weights version in use"),
+    Field("epsilon", EPSILON, "the epsilon it acts with"),
+    Field("rejected", Int(), "payloads the actor refused", 0),
+    Field("waited_s", Float(0.0), "seconds held by the rate limiter", 0.0),
+])
 
+Progress = build("Progress", "progress", 1, SMALL_BYTES,
+        "The learner's schedule for actors: epsilon to act with and the newest weights.", [
+    Field("env_steps", Int(), "the run's total"),
+    Field("epsilon", EPSILON, "the epsilon actors act with"),
+    Field("weights_version", Int(), "newest published"),
+])
 
-def _ident(raw: Any, name: str) -> str:
-    if not isinstance(raw, str) or not raw or len(raw) > MAX_ID_LEN or "/" in raw:
-        raise WireError("bad_field_type", name)
-    return raw
-
-
-def _int(raw: Any, name: str, lo: int = 0) -> int:
-    if isinstance(raw, bool) or not isinstance(raw, int) or raw < lo:
-        raise WireError("bad_field_type", name)
-    return raw
-
-
-def _float(raw: Any, name: str) -> float:
-    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
-        raise WireError("bad_field_type", name)
-    return float(raw)
-
-
-@dataclass
-class TransitionChunk:
-    """Consecutive steps of one actor. Each 80x80 frame crosses the wire once.
-
-    Step i carries the frame observed after ``actions[i]``; ``first[i] == 1`` marks the
-    reset frame of a new episode (its action, reward and terminal are unused).
-    The replay rebuilds the stacks of STACK frames from these.
-    """
-
-    TYPE: ClassVar[str] = "chunk"
-    VERSION: ClassVar[int] = 2
-    MAX_BYTES: ClassVar[int] = MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4096
-
-    actor: str
-    incarnation: int  # this actor process's life; seq counts from 0 within it
-    seq: int
-    policy_version: int
-    frames: np.ndarray  # (n, 80, 80) uint8
-    first: np.ndarray  # (n,) uint8
-    actions: np.ndarray  # (n,) uint8
-    rewards: np.ndarray  # (n,) float32
-    terminals: np.ndarray  # (n,) uint8
-    epsilons: np.ndarray  # (n,) float32, the epsilon that chose actions[i]
-
-    def __len__(self) -> int:
-        return len(self.first)
-
-    def fields(self) -> dict:
-        return {
-            "actor": self.actor, "incarnation": self.incarnation, "seq": self.seq,
-            "policy_version": self.policy_version,
-            "n": len(self),
-            "frames": _raw(self.frames, np.uint8),
-            "first": _raw(self.first, np.uint8),
-            "actions": _raw(self.actions, np.uint8),
-            "rewards": _raw(self.rewards, np.float32),
-            "terminals": _raw(self.terminals, np.uint8),
-            "epsilons": _raw(self.epsilons, np.float32),
-        }
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "TransitionChunk":
-        n = _int(d.get("n"), "n", 1)
-        if n > MAX_CHUNK_STEPS:
-            raise WireError("too_large", f"{n} steps")
-        return cls(
-            actor=_ident(d.get("actor"), "actor"),
-            incarnation=_int(d.get("incarnation"), "incarnation"),
-            seq=_int(d.get("seq"), "seq"),
-            policy_version=_int(d.get("policy_version"), "policy_version"),
-            frames=_array(d.get("frames"), "u1", n * FRAME_BYTES, "frames").reshape(n, FRAME_H, FRAME_W),
-            first=_array(d.get("first"), "u1", n, "first"),
-            actions=_array(d.get("actions"), "u1", n, "actions"),
-            rewards=_array(d.get("rewards"), "<f4", n, "rewards"),
-            terminals=_array(d.get("terminals"), "u1", n, "terminals"),
-            epsilons=_array(d.get("epsilons"), "<f4", n, "epsilons"),
-        )
-
-
-@dataclass
-class Episode:
-    """One finished episode of one actor; ``score`` is the game's own, as shown."""
-
-    TYPE: ClassVar[str] = "episode"
-    VERSION: ClassVar[int] = 2
-    MAX_BYTES: ClassVar[int] = 1024
-
-    actor: str
-    score: int
-    length: int  # agent steps
-    truncated: bool
-    speed: float = 0.0  # the game's speed at the end
-    obstacle: str = ""  # what the dino ran into ("" when truncated)
-
-    def fields(self) -> dict:
-        return {"actor": self.actor, "score": self.score, "length": self.length,
-                "truncated": self.truncated, "speed": self.speed, "obstacle": self.obstacle}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "Episode":
-        truncated, obstacle = d.get("truncated"), d.get("obstacle")
-        if not isinstance(truncated, bool):
-            raise WireError("bad_field_type", "truncated")
-        if not isinstance(obstacle, str) or len(obstacle) > MAX_ID_LEN:
-            raise WireError("bad_field_type", "obstacle")
-        return cls(_ident(d.get("actor"), "actor"), _int(d.get("score"), "score"),
-                   _int(d.get("length"), "length"), truncated, _float(d.get("speed"), "speed"),
-                   obstacle)
-
-
-@dataclass
-class ActorStatus:
-    """An actor's cumulative counters, published about once a second."""
-
-    TYPE: ClassVar[str] = "actor_status"
-    VERSION: ClassVar[int] = 2
-    MAX_BYTES: ClassVar[int] = 1024
-
-    actor: str
-    incarnation: int  # as in its chunks: counters restart at 0 with each incarnation
-    env_steps: int
-    episodes: int
-    policy_version: int
-    epsilon: float
-    rejected: int = 0  # payloads this actor rejected since start
-    waited_s: float = 0.0  # seconds spent waiting for the replay's rate limiter
-
-    def fields(self) -> dict:
-        return {"actor": self.actor, "incarnation": self.incarnation,
-                "env_steps": self.env_steps, "episodes": self.episodes,
-                "policy_version": self.policy_version, "epsilon": self.epsilon,
-                "rejected": self.rejected, "waited_s": self.waited_s}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "ActorStatus":
-        return cls(_ident(d.get("actor"), "actor"), _int(d.get("incarnation"), "incarnation"),
-                   _int(d.get("env_steps"), "env_steps"),
-                   _int(d.get("episodes"), "episodes"),
-                   _int(d.get("policy_version"), "policy_version"),
-                   _float(d.get("epsilon"), "epsilon"), _int(d.get("rejected"), "rejected"),
-                   _float(d.get("waited_s"), "waited_s"))
-
-
-@dataclass
-class Progress:
-    """The learner's schedule for actors: epsilon to act with and the newest weights."""
-
-    TYPE: ClassVar[str] = "progress"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = 1024
-
-    env_steps: int
-    epsilon: float
-    weights_version: int
-
-    def fields(self) -> dict:
-        return {"env_steps": self.env_steps, "epsilon": self.epsilon,
-                "weights_version": self.weights_version}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "Progress":
-        return cls(_int(d.get("env_steps"), "env_steps"), _float(d.get("epsilon"), "epsilon"),
-                   _int(d.get("weights_version"), "weights_version"))
-
-
-@dataclass
-class SampleRequest:
-    """The learner asks the replay for ``batch`` transitions of ``n_step`` steps each."""
-
-    TYPE: ClassVar[str] = "sample_request"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = 256
-
-    batch: int
-    n_step: int = 1
-
-    def fields(self) -> dict:
-        return {"batch": self.batch, "n_step": self.n_step}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "SampleRequest":
-        batch = _int(d.get("batch"), "batch", 1)
-        n_step = _int(d.get("n_step"), "n_step", 1)
-        if batch > MAX_BATCH or n_step > MAX_N_STEP:
-            raise WireError("too_large", f"batch {batch}, n_step {n_step}")
-        return cls(batch, n_step)
-
+SampleRequest = build("SampleRequest", "sample_request", 1, SMALL_BYTES,
+        "The learner asks the replay for ``batch`` transitions of ``n_step`` steps each.", [
+    Field("batch", Int(1, MAX_BATCH), "transitions wanted"),
+    Field("n_step", Int(1, MAX_N_STEP), "steps per transition", 1),
+])
 
 BATCH_STATUSES = ("ok", "min_size", "rate_limited")
 
+Batch = build("Batch", "batch", 1, MAX_BATCH * ((STACK + MAX_N_STEP) * FRAME_BYTES + 128) + 4 * KB,
+        "Sampled transitions of up to ``n_step`` steps each.", [
+    Field("frames", Array("u1", ("n", f"{STACK} + n_step", FRAME_H, FRAME_W)),
+          "s = frames[i, 0:4]; s' = frames[i, k:k+4] with k = steps[i]; frames past the "
+          "episode's end repeat its last frame"),
+    Field("actions", Array("u1", ("n",), 0, MAX_ACTIONS - 1), "the action taken in s"),
+    Field("rewards", Array("<f4", ("n", "n_step")), "the k-th reward after s; 0 past steps[i]"),
+    Field("steps", Array("u1", ("n",), 1, "n_step"), "steps actually taken (fewer at an "
+          "episode's end or the newest data)"),
+    Field("terminals", Array("u1", ("n",), 0, 1), "1 if the episode ended within those steps"),
+    Field("next_actions", Array("u1", ("n",), 0, MAX_ACTIONS - 1, (UNKNOWN_ACTION,)),
+          "the action the actor took in s' (255: unknown or ended)"),
+    Field("next_epsilons", Array("<f4", ("n",), 0.0, 1.0), "the epsilon the actor used in s' "
+          "(Expected SARSA)"),
+    Field("ids", Array("<i8", ("n",), 0), "transition ids, for `priorities`"),
+    Field("probs", Array("<f4", ("n",), 0.0, 1.0), "probability with which each was drawn"),
+    Field("size", Int(), "transitions the draw was made from", 0),
+    Field("prioritized", Bool(), "drawn by priority (the learner then weights by importance "
+          "sampling)", False),
+    Field("status", Str(choices=BATCH_STATUSES), "`ok`; `min_size`: fewer transitions stored "
+          "than the replay's minimum; `rate_limited`: the learner is ahead of the "
+          "samples-per-insert ratio, ask again", "ok"),
+    Field("n", Int(0, MAX_BATCH), "transitions (0 when `status` is not `ok`)",
+          size_of=lambda m: len(m.actions)),
+    Field("n_step", Int(1, MAX_N_STEP), "as requested", size_of=lambda m: m.rewards.shape[1]),
+], {"__len__": lambda self: len(self.actions),
+     "n_step": property(lambda self: self.rewards.shape[1])})
 
-@dataclass
-class Batch:
-    """Sampled transitions of up to ``n_step`` steps each.
+PriorityUpdate = build("PriorityUpdate", "priorities", 1, MAX_BATCH * 12 + KB,
+        "New priorities (e.g. |TD error|) for sampled transitions, by their batch ``ids``.", [
+    _steps(1, MAX_BATCH, "ids", "priorities in the message"),
+    Field("ids", Array("<i8", ("n",), 0), "ids from a batch; ids no longer held are ignored"),
+    Field("priorities", Array("<f4", ("n",), 0.0), "the learner sends the absolute TD error + 0.001"),
+])
 
-    ``frames[i]`` holds STACK + n_step frames of one episode: s is ``frames[i, :STACK]``
-    and s' is ``frames[i, steps[i]:steps[i] + STACK]`` (frames after an episode's end
-    repeat its last frame). ``rewards[i, k]`` is the k-th reward (0 past ``steps[i]``);
-    ``terminals[i]`` says the episode ended within those steps. ``next_actions`` and
-    ``next_epsilons`` are the action the actor took in s' and the epsilon it used there
-    (255 and the last known epsilon where unknown). ``ids`` name the transitions for
-    priority updates; ``probs`` are their sampling probabilities and ``size`` the number
-    of transitions they were drawn from. An empty batch carries the reason in ``status``.
-    """
+CreditRequest = build("CreditRequest", "credit_request", 1, SMALL_BYTES,
+        "An actor asks the replay's rate limiter whether it may insert ``steps`` more.", [
+    ACTOR,
+    Field("steps", Int(1, MAX_CHUNK_STEPS), "the most steps the next chunk will hold"),
+])
 
-    TYPE: ClassVar[str] = "batch"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = MAX_BATCH * ((STACK + MAX_N_STEP) * FRAME_BYTES + 128) + 4096
+Credit = build("Credit", "credit", 1, SMALL_BYTES,
+        "The rate limiter's answer.", [
+    Field("granted", Bool(), "insert now, or wait and ask again"),
+])
 
-    frames: np.ndarray  # (n, STACK + n_step, 80, 80) uint8
-    actions: np.ndarray  # (n,) uint8
-    rewards: np.ndarray  # (n, n_step) float32
-    steps: np.ndarray  # (n,) uint8, 1..n_step
-    terminals: np.ndarray  # (n,) uint8
-    next_actions: np.ndarray  # (n,) uint8
-    next_epsilons: np.ndarray  # (n,) float32
-    ids: np.ndarray  # (n,) int64
-    probs: np.ndarray  # (n,) float32
-    size: int = 0
-    prioritized: bool = False
-    status: str = "ok"
-
-    def __len__(self) -> int:
-        return len(self.actions)
-
-    @property
-    def n_step(self) -> int:
-        return self.rewards.shape[1]
-
-    def fields(self) -> dict:
-        return {
-            "n": len(self), "n_step": self.n_step, "size": self.size,
-            "prioritized": self.prioritized, "status": self.status,
-            "frames": _raw(self.frames, np.uint8), "actions": _raw(self.actions, np.uint8),
-            "rewards": _raw(self.rewards, "<f4"), "steps": _raw(self.steps, np.uint8),
-            "terminals": _raw(self.terminals, np.uint8),
-            "next_actions": _raw(self.next_actions, np.uint8),
-            "next_epsilons": _raw(self.next_epsilons, "<f4"), "ids": _raw(self.ids, "<i8"),
-            "probs": _raw(self.probs, "<f4"),
-        }
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "Batch":
-        n = _int(d.get("n"), "n")
-        k = _int(d.get("n_step"), "n_step", 1)
-        if n > MAX_BATCH or k > MAX_N_STEP:
-            raise WireError("too_large", f"batch {n}, n_step {k}")
-        status, prioritized = d.get("status"), d.get("prioritized")
-        if status not in BATCH_STATUSES or not isinstance(prioritized, bool):
-            raise WireError("bad_field_type", "status/prioritized")
-        steps = _array(d.get("steps"), "u1", n, "steps")
-        if n and (steps.min() < 1 or steps.max() > k):
-            raise WireError("bad_field_value", "steps")
-        per = (STACK + k) * FRAME_BYTES
-        return cls(
-            frames=_array(d.get("frames"), "u1", n * per, "frames").reshape(n, STACK + k, FRAME_H, FRAME_W),
-            actions=_array(d.get("actions"), "u1", n, "actions"),
-            rewards=_array(d.get("rewards"), "<f4", n * k, "rewards").reshape(n, k),
-            steps=steps,
-            terminals=_array(d.get("terminals"), "u1", n, "terminals"),
-            next_actions=_array(d.get("next_actions"), "u1", n, "next_actions"),
-            next_epsilons=_array(d.get("next_epsilons"), "<f4", n, "next_epsilons"),
-            ids=_array(d.get("ids"), "<i8", n, "ids"),
-            probs=_array(d.get("probs"), "<f4", n, "probs"),
-            size=_int(d.get("size"), "size"), prioritized=prioritized, status=status,
-        )
+ReplayStats = build("ReplayStats", "replay_stats", 1, STATS_BYTES,
+        "The replay's cumulative counters, published about once a second.", [
+    Field("size", Int(), "transitions that can be sampled"),
+    Field("capacity", Int(), "transitions it keeps at most"),
+    Field("inserted", Int(), "transitions accepted since start"),
+    Field("sampled", Int(), "transitions handed out in batches since start"),
+    Field("rejected", Counts(), "payloads refused, per reason", {}),
+    Field("actors", Counts(nested=True), "per actor id seen in the last 60 s: `chunks`, "
+          "`lost`, `duplicated`, `out_of_order`, `restarts` (new incarnations after the "
+          "first), `policy_version`, `incarnation`, `last_seq`", {}),
+    Field("rate_limited", Counts(), "`sample`, `insert`: requests told to wait", {}),
+    Field("priorities_updated", Int(), "transitions whose priority the learner set", 0),
+])
 
 
-@dataclass
-class PriorityUpdate:
-    """New priorities (e.g. |TD error|) for sampled transitions, by their batch ``ids``."""
-
-    TYPE: ClassVar[str] = "priorities"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = MAX_BATCH * 12 + 256
-
-    ids: np.ndarray  # (n,) int64
-    priorities: np.ndarray  # (n,) float32, >= 0
-
-    def fields(self) -> dict:
-        return {"n": len(self.ids), "ids": _raw(self.ids, "<i8"),
-                "priorities": _raw(self.priorities, "<f4")}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "PriorityUpdate":
-        n = _int(d.get("n"), "n", 1)
-        if n > MAX_BATCH:
-            raise WireError("too_large", f"{n} priorities")
-        priorities = _array(d.get("priorities"), "<f4", n, "priorities")
-        if not np.all(np.isfinite(priorities)) or priorities.min() < 0:
-            raise WireError("bad_field_value", "priorities")
-        return cls(_array(d.get("ids"), "<i8", n, "ids"), priorities)
+def _tensors_checksum(tensors: dict) -> int:
+    crc = 0
+    for name in sorted(tensors):
+        crc = zlib.crc32(tensors[name][2], crc)
+    return crc
 
 
-@dataclass
-class CreditRequest:
-    """An actor asks the replay's rate limiter whether it may insert ``steps`` more."""
+class _Tensors:
+    """A map of parameter name to [dtype, shape, raw bytes], dtype always ``<f4``."""
 
-    TYPE: ClassVar[str] = "credit_request"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = 256
-
-    actor: str
-    steps: int
-
-    def fields(self) -> dict:
-        return {"actor": self.actor, "steps": self.steps}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "CreditRequest":
-        steps = _int(d.get("steps"), "steps", 1)
-        if steps > MAX_CHUNK_STEPS:
-            raise WireError("too_large", f"{steps} steps")
-        return cls(_ident(d.get("actor"), "actor"), steps)
-
-
-@dataclass
-class Credit:
-    """The rate limiter's answer: insert now, or wait and ask again."""
-
-    TYPE: ClassVar[str] = "credit"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = 256
-
-    granted: bool
-
-    def fields(self) -> dict:
-        return {"granted": self.granted}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "Credit":
-        granted = d.get("granted")
-        if not isinstance(granted, bool):
-            raise WireError("bad_field_type", "granted")
-        return cls(granted)
-
-
-@dataclass
-class ReplayStats:
-    """The replay's cumulative counters, published about once a second."""
-
-    TYPE: ClassVar[str] = "replay_stats"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = 256 * 1024
-
-    size: int
-    capacity: int
-    inserted: int  # transitions accepted since start
-    sampled: int  # transitions handed out in batches since start
-    rejected: dict = field(default_factory=dict)  # reason -> count
-    actors: dict = field(default_factory=dict)  # actor id -> {"chunks", "lost", ...: int}
-    rate_limited: dict = field(default_factory=dict)  # "sample" / "insert" -> requests told to wait
-    priorities_updated: int = 0  # transitions whose priority the learner set
-
-    def fields(self) -> dict:
-        return {"size": self.size, "capacity": self.capacity, "inserted": self.inserted,
-                "sampled": self.sampled, "rejected": self.rejected, "actors": self.actors,
-                "rate_limited": self.rate_limited, "priorities_updated": self.priorities_updated}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "ReplayStats":
-        rejected, actors, limited = d.get("rejected"), d.get("actors"), d.get("rate_limited")
-        for name, counts in (("rejected", rejected), ("rate_limited", limited)):
-            if not isinstance(counts, dict) or not all(
-                    isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool)
-                    for k, v in counts.items()):
-                raise WireError("bad_field_type", name)
-        if not isinstance(actors, dict):
-            raise WireError("bad_field_type", "actors")
-        for k, v in actors.items():
-            if not isinstance(k, str) or not isinstance(v, dict) or not all(
-                    isinstance(x, str) and isinstance(y, int) and not isinstance(y, bool)
-                    for x, y in v.items()):
-                raise WireError("bad_field_type", "actors")
-        return cls(_int(d.get("size"), "size"), _int(d.get("capacity"), "capacity"),
-                   _int(d.get("inserted"), "inserted"), _int(d.get("sampled"), "sampled"),
-                   rejected, actors, limited, _int(d.get("priorities_updated"), "priorities_updated"))
-
-
-@dataclass
-class Weights:
-    """Q-network parameters with a strictly increasing version.
-
-    ``tensors`` maps a parameter name to (dtype, shape, raw little-endian bytes);
-    ``checksum`` is the CRC-32 of all raw bytes in name order.
-    """
-
-    TYPE: ClassVar[str] = "weights"
-    VERSION: ClassVar[int] = 1
-    MAX_BYTES: ClassVar[int] = 256 * 1024 * 1024
-
-    version: int
-    arch: str
-    tensors: dict  # name -> (dtype str, shape tuple, bytes)
-    checksum: int = -1
-
-    def __post_init__(self) -> None:
-        if self.checksum == -1:
-            self.checksum = self.compute_checksum()
-
-    def compute_checksum(self) -> int:
-        crc = 0
-        for name in sorted(self.tensors):
-            crc = zlib.crc32(self.tensors[name][2], crc)
-        return crc
-
-    def fields(self) -> dict:
-        return {"version": self.version, "arch": self.arch, "checksum": self.checksum,
-                "tensors": {k: [dt, list(shape), raw] for k, (dt, shape, raw) in self.tensors.items()}}
-
-    @classmethod
-    def from_fields(cls, d: dict) -> "Weights":
-        raw = d.get("tensors")
+    def load(self, raw, name, sizes):
         if not isinstance(raw, dict) or not raw:
-            raise WireError("bad_field_type", "tensors")
+            raise WireError("bad_field_type", name)
         tensors = {}
-        for name, spec in raw.items():
-            if not isinstance(name, str) or not isinstance(spec, list) or len(spec) != 3:
-                raise WireError("bad_field_type", "tensors")
+        for key, spec in raw.items():
+            if not isinstance(key, str) or not isinstance(spec, list) or len(spec) != 3:
+                raise WireError("bad_field_type", name)
             dtype, shape, data = spec
-            if dtype not in ("<f4",) or not isinstance(shape, list) or not isinstance(data, bytes):
-                raise WireError("bad_field_type", f"tensor {name}")
+            if dtype != "<f4" or not isinstance(shape, list) or not isinstance(data, bytes):
+                raise WireError("bad_field_type", f"tensor {key}")
             if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape):
-                raise WireError("bad_shape", f"tensor {name}")
-            if int(np.prod(shape, dtype=np.int64)) * 4 != len(data):
-                raise WireError("bad_shape", f"tensor {name}")
-            tensors[name] = (dtype, tuple(shape), data)
-        checksum = _int(d.get("checksum"), "checksum")
-        msg = cls(_int(d.get("version"), "version"), _ident(d.get("arch"), "arch"), tensors, checksum)
-        if msg.compute_checksum() != checksum:
-            raise WireError("bad_checksum", f"weights v{msg.version}")
-        return msg
+                raise WireError("bad_shape", f"tensor {key}")
+            count = 1
+            for s in shape:
+                count *= s
+            if count * 4 != len(data):
+                raise WireError("bad_shape", f"tensor {key}")
+            tensors[key] = (dtype, tuple(shape), data)
+        return tensors
 
+    def dump(self, value):
+        return {k: [dt, list(shape), raw] for k, (dt, shape, raw) in value.items()}
+
+    def doc(self) -> tuple[str, str]:
+        return "map str → [dtype str, shape list of int, bin]", "dtype `<f4`"
+
+
+def _weights_post_init(self) -> None:
+    if self.checksum == -1:
+        self.checksum = _tensors_checksum(self.tensors)
+
+
+Weights = build("Weights", "weights", 1, 256 * KB * KB,
+        "Q-network parameters with a strictly increasing version.", [
+    Field("version", Int(), "strictly increasing within a run, never backwards (a resumed "
+          "or restarted learner goes on counting)"),
+    Field("arch", Str(1, 64, ident=True), "architecture id, e.g. `nature-cnn-4x80x80-a2` or "
+          "`dueling-nature-cnn-4x80x80-a3`; a receiver with another architecture rejects it"),
+    Field("tensors", _Tensors(), "every parameter of the network (PyTorch `state_dict` names)"),
+    Field("checksum", Int(0, 2**32 - 1), "CRC-32 (zlib, unsigned) over the tensors' raw bytes, "
+          "concatenated in the order of their names sorted by Unicode code point", -1),
+], {"__post_init__": _weights_post_init,
+     "compute_checksum": lambda self: _tensors_checksum(self.tensors)})
 
 MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Progress,
                                      SampleRequest, Batch, PriorityUpdate, CreditRequest,
@@ -486,7 +219,7 @@ MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Prog
 
 def encode(msg) -> bytes:
     """The msgpack bytes of a message."""
-    return msgpack.packb({"t": msg.TYPE, "v": msg.VERSION, **msg.fields()}, use_bin_type=True)
+    return msgpack.packb({"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}, use_bin_type=True)
 
 
 def decode(payload: bytes, kind):
@@ -501,6 +234,10 @@ def decode(payload: bytes, kind):
         raise WireError("not_a_map")
     if d.get("t") != kind.TYPE:
         raise WireError("wrong_type", repr(d.get("t"))[:40])
-    if d.get("v") != kind.VERSION:
-        raise WireError("wrong_version", repr(d.get("v"))[:40])
-    return kind.from_fields(d)
+    v = d.get("v")
+    if not isinstance(v, int) or isinstance(v, bool) or v != kind.VERSION:
+        raise WireError("wrong_version", repr(v)[:40])
+    msg = from_wire(kind, d)
+    if kind is Weights and msg.compute_checksum() != msg.checksum:
+        raise WireError("bad_checksum", f"weights v{msg.version}")
+    return msg

@@ -107,12 +107,17 @@ class Rejections:
 
 
 def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
-    """A Zenoh sample callback that decodes ``kind`` and never lets an exception out."""
+    """A Zenoh sample callback that decodes ``kind`` and never lets an exception out.
+
+    A message with an ``actor`` field must arrive on that actor's own key (its last part).
+    """
 
     def callback(sample: zenoh.Sample) -> None:
         where = str(sample.key_expr)
         try:
             msg = decode(sample.payload.to_bytes(), kind)
+            if getattr(msg, "actor", None) not in (None, where.rsplit("/", 1)[-1]):
+                raise WireError("wrong_actor", f"{msg.actor!r} on {where}")
         except WireError as exc:
             rejections.add(exc.reason, where)
             return

@@ -35,7 +35,7 @@ class _ActorStream:
     MAX_MISSING = 1024
 
     def __init__(self) -> None:
-        self.incarnation = -1
+        self.incarnation = 0  # none seen yet: an actor's incarnations are larger
         self.last_seq = -1
         self.chunks = 0
         self.lost = 0
@@ -53,7 +53,7 @@ class _ActorStream:
             return None
         new_life = incarnation > self.incarnation
         if new_life:
-            self.restarts += self.incarnation >= 0
+            self.restarts += self.chunks > 0
             self.incarnation, self.last_seq = incarnation, -1
             self.missing.clear()
         if seq <= self.last_seq:

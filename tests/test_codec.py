@@ -10,6 +10,8 @@ from proto import messages as m
 ids = st.text(st.characters(codec="ascii", categories=["L", "N"]), min_size=1, max_size=64)
 u32 = st.integers(0, 2**32)
 f32 = st.floats(-1e6, 1e6, width=32)
+nonneg = st.floats(0, 1e6, width=32)
+unit = st.floats(0, 1, width=32)
 
 
 @st.composite
@@ -30,7 +32,7 @@ def batches(draw):
     return m.Batch(rng.integers(0, 256, (n, m.STACK + k, 80, 80), dtype=np.uint8),
                    rng.integers(0, 3, n).astype(np.uint8), rng.normal(size=(n, k)).astype(np.float32),
                    rng.integers(1, k + 1, n).astype(np.uint8), rng.integers(0, 2, n).astype(np.uint8),
-                   rng.integers(0, 256, n).astype(np.uint8), rng.random(n).astype(np.float32),
+                   rng.choice([0, 1, 2, 255], n).astype(np.uint8), rng.random(n).astype(np.float32),
                    rng.integers(0, 2**40, n), rng.random(n).astype(np.float32),
                    draw(u32), draw(st.booleans()), draw(st.sampled_from(m.BATCH_STATUSES)))
 
@@ -46,9 +48,9 @@ def weights(draw):
 
 MESSAGES = {
     m.TransitionChunk: chunks(),
-    m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans(), f32, st.sampled_from(["", "CACTUS_SMALL", "PTERODACTYL_75"])),
-    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, f32, u32, f32),
-    m.Progress: st.builds(m.Progress, u32, f32, u32),
+    m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans(), nonneg, st.sampled_from(["", "CACTUS_SMALL", "PTERODACTYL_75"])),
+    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, unit, u32, nonneg),
+    m.Progress: st.builds(m.Progress, u32, unit, u32),
     m.SampleRequest: st.builds(m.SampleRequest, st.integers(1, m.MAX_BATCH), st.integers(1, m.MAX_N_STEP)),
     m.Batch: batches(),
     m.PriorityUpdate: st.builds(lambda n, seed: m.PriorityUpdate(
@@ -100,3 +102,74 @@ def test_hostile_payloads_raise_only_wire_errors(kind):
             reasons[exc.reason] = reasons.get(exc.reason, 0) + 1
     assert sum(reasons.values()) > 5_000, reasons
     assert "too_large" in reasons and "not_msgpack" in reasons
+
+
+def _chunk_fields(**change) -> bytes:
+    import msgpack
+    d = msgpack.unpackb(sample_payload(m.TransitionChunk))
+    d.update(change)
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def _reason(payload: bytes, kind=m.TransitionChunk) -> str:
+    with pytest.raises(m.WireError) as exc:
+        m.decode(payload, kind)
+    return exc.value.reason
+
+
+@pytest.mark.parametrize("change, reason", [
+    ({"actions": bytes([0, 7, 1])}, "bad_field_value"),  # only 0, 1, 2
+    ({"terminals": bytes([0, 2, 0])}, "bad_field_value"),
+    ({"first": bytes([2, 0, 0])}, "bad_field_value"),
+    ({"rewards": np.array([0.1, np.nan, 0.1], "<f4").tobytes()}, "bad_field_value"),
+    ({"rewards": np.array([0.1, np.inf, 0.1], "<f4").tobytes()}, "bad_field_value"),
+    ({"epsilons": np.array([0.1, -1, 0.1], "<f4").tobytes()}, "bad_field_value"),
+    ({"epsilons": np.array([0.1, 1.5, 0.1], "<f4").tobytes()}, "bad_field_value"),
+    ({"n": 2000}, "bad_field_value"),
+    ({"seq": -1}, "bad_field_value"),
+    ({"seq": 1.0}, "bad_field_type"),
+    ({"seq": True}, "bad_field_type"),
+    ({"v": True}, "wrong_version"),
+    ({"v": 2.0}, "wrong_version"),
+    ({"actor": "é" * 33}, "bad_field_value"),  # 33 characters, 66 bytes
+    ({"actor": "a*"}, "bad_field_value"),
+    ({"actor": ""}, "bad_field_value"),
+    ({"actions": b"\x00"}, "bad_shape"),
+])
+def test_each_value_is_checked_against_its_domain(change, reason):
+    assert _reason(_chunk_fields(**change)) == reason
+
+
+def test_valid_edges_pass():
+    m.decode(_chunk_fields(actor="é" * 32), m.TransitionChunk)  # 64 bytes
+    m.decode(_chunk_fields(epsilons=np.array([0, 1, 0.5], "<f4").tobytes()), m.TransitionChunk)
+
+
+def test_small_messages_may_be_a_kilobyte():
+    import msgpack
+    request = msgpack.packb({"t": "credit_request", "v": 1, "actor": "a0", "steps": 32,
+                             "padding": "x" * 900})
+    assert 256 < len(request) <= 1024
+    assert m.decode(request, m.CreditRequest).steps == 32
+    assert _reason(b"\x00" * 1025, m.CreditRequest) == "too_large"
+
+
+def test_a_message_on_another_actors_key_is_rejected():
+    from proto.transport import Rejections, defended
+
+    class Sample:
+        def __init__(self, key, payload):
+            self.key_expr, self.payload = key, type("P", (), {"to_bytes": lambda _: payload})()
+
+    got, rejections = [], Rejections("test")
+    callback = defended(m.TransitionChunk, lambda msg, where: got.append(msg), rejections)
+    callback(Sample("dino/r/transitions/a0", sample_payload(m.TransitionChunk)))
+    callback(Sample("dino/r/transitions/intruder", sample_payload(m.TransitionChunk)))
+    assert len(got) == 1 and rejections.snapshot() == {"wrong_actor": 1}
+
+
+def test_the_readme_tables_are_the_declarations():
+    from proto import doc
+    text = doc.README.read_text()
+    assert doc.update(text) == text, "proto/README.md is stale: run python -m proto.doc"
+    assert set(doc.block_names(text)) == set(m.MESSAGE_TYPES)
