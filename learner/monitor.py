@@ -113,16 +113,19 @@ class Monitor:
             replay = self.replay
             scores = list(self.recent_scores)
             acting = replay.actors if replay else {}
-            lags = [weights_version - a["policy_version"] for a in acting.values()
-                    if a.get("policy_version", 0) > 0]
+            streams = replay.streams if replay else {}
+            # Policy lag of the actors playing now: alive, and heard from by the replay.
+            lags = [weights_version - a["policy_version"] for actor, a in acting.items()
+                    if actor in self.alive and a.get("policy_version", 0) > 0]
             return {
                 "env_steps": sum(c.total for c in self.counts.values()),
                 "transitions": replay.inserted if replay else 0,
                 "replay_size": replay.size if replay else 0,
                 "replay_sampled": replay.sampled if replay else 0,
-                "replay_lost_chunks": sum(a.get("lost", 0) for a in acting.values()),
-                "replay_duplicated_chunks": sum(a.get("duplicated", 0) for a in acting.values()),
-                "replay_late_chunks": sum(a.get("out_of_order", 0) for a in acting.values()),
+                "replay_lost_chunks": streams.get("lost", 0),
+                "replay_duplicated_chunks": streams.get("duplicated", 0),
+                "replay_late_chunks": streams.get("out_of_order", 0),
+                "actor_restarts": streams.get("restarts", 0),
                 "replay_rejected": dict(replay.rejected) if replay else {},
                 "replay_rate_limited": dict(replay.rate_limited) if replay else {},
                 "replay_priorities_updated": replay.priorities_updated if replay else 0,

@@ -143,7 +143,7 @@ Credit = build("Credit", "credit", 1, SMALL_BYTES,
     Field("granted", Bool(), "insert now, or wait and ask again"),
 ])
 
-ReplayStats = build("ReplayStats", "replay_stats", 1, STATS_BYTES,
+ReplayStats = build("ReplayStats", "replay_stats", 2, STATS_BYTES,
         "The replay's cumulative counters, published about once a second.", [
     Field("size", Int(), "transitions that can be sampled"),
     Field("capacity", Int(), "transitions it keeps at most"),
@@ -155,6 +155,8 @@ ReplayStats = build("ReplayStats", "replay_stats", 1, STATS_BYTES,
           "first), `policy_version`, `incarnation`, `last_seq`", {}),
     Field("rate_limited", Counts(), "`sample`, `insert`: requests told to wait", {}),
     Field("priorities_updated", Int(), "transitions whose priority the learner set", 0),
+    Field("streams", Counts(), "`chunks`, `lost`, `duplicated`, `out_of_order`, `restarts` "
+          "summed over every actor id ever seen", {}),
 ])
 
 

@@ -23,6 +23,7 @@ from .storage import FrameRing, empty_batch
 log = logging.getLogger("replay")
 
 SNAPSHOT_FILE = "replay.npz"
+ACTIVE_S = 60.0  # an actor not heard from for this long drops out of the published stats
 
 
 class _ActorStream:
@@ -33,6 +34,7 @@ class _ActorStream:
     """
 
     MAX_MISSING = 1024
+    COUNTERS = ("chunks", "lost", "duplicated", "out_of_order", "restarts")
 
     def __init__(self) -> None:
         self.incarnation = 0  # none seen yet: an actor's incarnations are larger
@@ -44,10 +46,12 @@ class _ActorStream:
         self.restarts = 0
         self.policy_version = 0
         self.missing: set[int] = set()
+        self.seen = time.monotonic()  # when its last chunk arrived
 
     def accept(self, incarnation: int, seq: int) -> bool | None:
-        """True: follows the previous chunk; False: starts a stream (a new incarnation) or follows a gap;
-        None: drop it (late or repeated)."""
+        """True: follows the previous chunk; False: starts a stream (a new incarnation) or
+        follows a gap; None: drop it (late or repeated)."""
+        self.seen = time.monotonic()
         if incarnation < self.incarnation:
             self.out_of_order += 1  # a departed process's chunk, after its successor's
             return None
@@ -138,13 +142,19 @@ class Replay:
             self.priorities_updated += self.ring.update_priorities(msg.ids, msg.priorities)
 
     def stats(self) -> ReplayStats:
+        """Counters; ``actors`` only those heard from in the last ACTIVE_S seconds, the
+        totals over every actor ever seen."""
         with self._lock:
+            recent = time.monotonic() - ACTIVE_S
             return ReplayStats(size=self.ring.size, capacity=self.ring.capacity,
                                inserted=self.inserted, sampled=self.sampled,
                                rejected=self.rejections.snapshot(),
-                               actors={k: s.as_dict() for k, s in self.streams.items()},
+                               actors={k: s.as_dict() for k, s in self.streams.items()
+                                       if s.seen >= recent},
                                rate_limited=dict(self.waits),
-                               priorities_updated=self.priorities_updated)
+                               priorities_updated=self.priorities_updated,
+                               streams={c: sum(getattr(s, c) for s in self.streams.values())
+                                        for c in _ActorStream.COUNTERS})
 
     def save(self, path: Path) -> None:
         with self._lock:

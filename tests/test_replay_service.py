@@ -74,6 +74,29 @@ def test_replay_holds_actors_and_learner_to_the_ratio():
     assert replay.stats().rate_limited["insert"] >= 1 and replay.stats().rate_limited["sample"] == 1
 
 
+def test_departed_actors_leave_the_stats_but_not_the_totals():
+    replay = Replay(ReplaySettings(capacity=1000, min_size=50, samples_per_insert=0,
+                                   snapshot_interval_s=0))
+    from bench.common import random_chunks
+    for actor in ("gone", "here"):
+        for chunk in random_chunks(actor, 3, steps=10):
+            replay.insert(chunk)
+    replay.insert(next(random_chunks("gone", 1, steps=10)))  # seq 0 again: a duplicate
+    replay.streams["gone"].seen -= 61  # last heard from over a minute ago
+    stats = replay.stats()
+    assert set(stats.actors) == {"here"}
+    assert stats.streams["chunks"] == 6 and stats.streams["duplicated"] == 1
+
+
+def test_policy_lag_counts_live_actors_only():
+    from learner.monitor import Monitor
+    monitor = Monitor()
+    monitor.alive = {"live"}
+    monitor.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40},
+                                                     "departed": {"policy_version": 2}})
+    assert monitor.snapshot(weights_version=41)["policy_lag"] == 1
+
+
 def _stats(session, keys) -> ReplayStats | None:
     got = []
     sub = session.declare_subscriber(keys.replay_stats, lambda s: got.append(s.payload.to_bytes()))
