@@ -129,6 +129,14 @@ class InsertCredit:
         """Send the question for a chunk of up to ``steps`` steps; the answer comes later."""
         self._asked = self._querier.get(payload=encode(CreditRequest(self._actor, steps)))
 
+    def drain(self) -> None:
+        """Wait for the answer to the question sent ahead. Puts and queries share one link
+        and one priority, in order: once the answer is back, the replay has everything
+        published before the question (closing the session earlier would drop it)."""
+        replies, self._asked = self._asked, None
+        for _ in replies or ():
+            pass
+
     def wait(self, steps: int, stop: threading.Event) -> None:
         """Return once the replay grants ``steps`` steps (or ``stop`` is set)."""
         self._since = time.monotonic()
@@ -240,6 +248,7 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     beat.join()
     flush()
     status_pub.put(status())
+    credit.drain()
     token.undeclare()
     log.info("actor %s stopping after %d steps, %d episodes, %.1f s waiting for the replay",
              actor_id, env_steps, episodes, credit.waited_s)

@@ -21,14 +21,14 @@ RATES = {"env_steps": "env_steps_per_s", "transitions": "transitions_per_s",
 class MetricsLog:
     """Turns counter snapshots into one log line, a metrics.jsonl row and TensorBoard scalars."""
 
-    def __init__(self, run_dir: Path, now: float, counters: dict) -> None:
-        """``counters`` at time ``now`` are the baseline of the first window."""
+    def __init__(self, run_dir: Path, now: float) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
         self.path = run_dir / "metrics.jsonl"
         self._file = self.path.open("a", buffering=1)  # a resumed run appends
         self._episodes = (run_dir / "episodes.jsonl").open("a", buffering=1)
         self._tb = SummaryWriter(log_dir=str(run_dir))
-        self._prev = {"time": now, **{k: counters[k] for k in RATES}}
+        self._started = now
+        self._prev: dict | None = None  # the baseline: counters at the end of the last window
 
     def settings(self, settings) -> None:
         rows = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(settings).items())
@@ -43,30 +43,39 @@ class MetricsLog:
             self._tb.add_scalar("charts/episode_length", e["length"], e["env_steps"])
 
     def record(self, now: float, counters: dict) -> dict:
-        """Write the row of the window since the previous call; returns the row."""
-        row = {"time": round(now, 3), **counters}
+        """Write the row of the window since the previous call; returns the row.
+
+        Rates need a baseline of counters heard from the fleet: until the replay's stats
+        have arrived once (after a start or restart), a row is ``partial``, its rates null.
+        """
         prev = self._prev
-        window = max(now - prev["time"], 1e-9)
+        row = {"time": round(now, 3), **counters, "partial": prev is None}
+        window = max(now - (prev["time"] if prev else self._started), 1e-9)
         row["window_s"] = round(window, 3)
         for counter, rate in RATES.items():
-            row[rate] = round((counters[counter] - prev[counter]) / window, 2)
-        inserted = counters["transitions"] - prev["transitions"]
-        row["samples_per_insert"] = (round((counters["samples"] - prev["samples"]) / inserted, 3)
-                                     if inserted > 0 else None)
-        self._prev = {"time": now, **{k: counters[k] for k in RATES}}
+            row[rate] = round((counters[counter] - prev[counter]) / window, 2) if prev else None
+        inserted = counters["transitions"] - prev["transitions"] if prev else 0
+        # The ratio the replay's rate limiter holds: its own sampled counter per insert.
+        row["samples_per_insert"] = (
+            round((counters["replay_sampled"] - prev["replay_sampled"]) / inserted, 3)
+            if inserted > 0 else None)
+        if counters["replay_heard"]:
+            self._prev = {"time": now, **{k: counters[k] for k in (*RATES, "replay_sampled")}}
         self._file.write(json.dumps(row) + "\n")
         self._scalars(row)
         log.info(
-            "%.0fs window | env %.1f steps/s (%d total) | replay in %.1f/s size %d | "
-            "updates %.1f/s (%d) | samples %.1f/s (%s per insert) | episodes %d score mean10 %s "
+            "%.0fs window%s | env %s steps/s (%d total) | replay in %s/s size %d | "
+            "updates %s/s (%d) | samples %s/s (%s per insert) | episodes %d score mean10 %s "
             "max %d | eps %.4f | loss %s | weights v%d lag %s | actors %d | "
-            "chunks lost %d dup %d late %d",
-            window, row["env_steps_per_s"], row["env_steps"], row["transitions_per_s"],
-            row["replay_size"], row["updates_per_s"], row["updates"], row["samples_per_s"],
-            _fmt(row["samples_per_insert"], 2), row["episodes"], _fmt(row["score_mean10"]),
-            row["score_max"], row["epsilon"], _fmt(row["loss"], 5), row["weights_version"],
-            _fmt(row["policy_lag"], 0), row["actors_alive"], row["replay_lost_chunks"],
-            row["replay_duplicated_chunks"], row["replay_late_chunks"])
+            "chunks lost %d dup %d late %d | transitions lost %d",
+            window, " (partial: no baseline yet)" if row["partial"] else "",
+            _fmt(row["env_steps_per_s"]), row["env_steps"], _fmt(row["transitions_per_s"]),
+            row["replay_size"], _fmt(row["updates_per_s"]), row["updates"],
+            _fmt(row["samples_per_s"]), _fmt(row["samples_per_insert"], 2), row["episodes"],
+            _fmt(row["score_mean10"]), row["score_max"], row["epsilon"], _fmt(row["loss"], 5),
+            row["weights_version"], _fmt(row["policy_lag"], 0), row["actors_alive"],
+            row["replay_lost_chunks"], row["replay_duplicated_chunks"], row["replay_late_chunks"],
+            row["replay_lost_transitions"])
         return row
 
     def _scalars(self, row: dict) -> None:

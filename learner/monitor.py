@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import threading
 import time
 from collections import deque
@@ -11,6 +12,8 @@ import zenoh
 from proto.keys import Keys
 from proto.messages import ActorStatus, Episode, ReplayStats
 from proto.transport import Rejections, defended
+
+log = logging.getLogger("learner")
 
 
 class _ActorCount:
@@ -36,6 +39,42 @@ class _ActorCount:
         return [self.incarnation, self.earlier, self.last]
 
 
+class _ReplayCounters:
+    """The replay's cumulative inserted and sampled counters across its restarts.
+
+    A replay restarted from its snapshot counts from the snapshot's values again (from 0
+    when it had none): what it had accepted since then is lost, and counted so.
+    """
+
+    def __init__(self, carried: dict | None = None) -> None:
+        carried = carried or {}
+        self.lost = carried.get("lost", 0)  # transitions accepted, then lost with a replay restart
+        self.restarts = carried.get("restarts", 0)
+        self.sampled_before = carried.get("sampled_before", 0)
+        self.last: tuple[int, int] | None = None  # (inserted, sampled) last heard
+
+    def update(self, inserted: int, sampled: int) -> bool:
+        """Takes the replay's counters; True when they show that it restarted."""
+        restarted = self.last is not None and inserted < self.last[0]
+        if restarted:
+            self.lost += self.last[0] - inserted
+            self.sampled_before += self.last[1] - sampled
+            self.restarts += 1
+        self.last = (inserted, sampled)
+        return restarted
+
+    @property
+    def inserted(self) -> int:
+        return (self.last[0] if self.last else 0) + self.lost
+
+    @property
+    def sampled(self) -> int:
+        return (self.last[1] if self.last else 0) + self.sampled_before
+
+    def carried(self) -> dict:
+        return {"lost": self.lost, "restarts": self.restarts, "sampled_before": self.sampled_before}
+
+
 class Monitor:
     """Counters of the fleet: actor statuses, episodes, replay stats, liveness."""
 
@@ -53,6 +92,7 @@ class Monitor:
         self.recent_scores: deque[int] = deque(carried.get("recent_scores", []), maxlen=10)
         self.new_episodes: list[dict] = []  # not yet written to episodes.jsonl
         self.replay: ReplayStats | None = None
+        self.replay_counters = _ReplayCounters(carried.get("replay"))
         self._lock = threading.Lock()
 
     def attach(self, session: zenoh.Session, keys: Keys) -> None:
@@ -81,6 +121,11 @@ class Monitor:
 
     def _on_replay(self, msg: ReplayStats, _where: str) -> None:
         with self._lock:
+            lost_before = self.replay_counters.lost
+            if self.replay_counters.update(msg.inserted, msg.sampled):
+                log.warning("the replay restarted with %d transitions: %d accepted since its "
+                            "last snapshot are lost (%d in this run)", msg.size,
+                            self.replay_counters.lost - lost_before, self.replay_counters.lost)
             self.replay = msg
 
     def _on_token(self, sample: zenoh.Sample) -> None:
@@ -90,6 +135,19 @@ class Monitor:
                 self.alive.add(actor)
             else:
                 self.alive.discard(actor)
+
+    def newest_policy_version(self, wait_s: float) -> int:
+        """The newest weights version any actor is known to act with, after waiting up to
+        ``wait_s`` for the replay's stats (they name every actor's): a restarted learner
+        goes on from there, so that versions never go backwards within a run."""
+        deadline = time.monotonic() + wait_s
+        while self.replay is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with self._lock:
+            versions = [m.policy_version for m in self.statuses.values()]
+            if self.replay is not None:
+                versions += [a.get("policy_version", 0) for a in self.replay.actors.values()]
+            return max(versions, default=0)
 
     def env_steps(self) -> int:
         """Environment steps of the run: every actor, stopped and restarted ones included."""
@@ -106,7 +164,8 @@ class Monitor:
         with self._lock:
             return {"actors": {a: c.carried() for a, c in self.counts.items()},
                     "episodes": self.episodes, "score_max": self.score_max,
-                    "recent_scores": list(self.recent_scores)}
+                    "recent_scores": list(self.recent_scores),
+                    "replay": self.replay_counters.carried()}
 
     def snapshot(self, weights_version: int) -> dict:
         with self._lock:
@@ -119,9 +178,12 @@ class Monitor:
                     if actor in self.alive and a.get("policy_version", 0) > 0]
             return {
                 "env_steps": sum(c.total for c in self.counts.values()),
-                "transitions": replay.inserted if replay else 0,
+                "replay_heard": replay is not None,
+                "transitions": self.replay_counters.inserted,
                 "replay_size": replay.size if replay else 0,
-                "replay_sampled": replay.sampled if replay else 0,
+                "replay_sampled": self.replay_counters.sampled,
+                "replay_lost_transitions": self.replay_counters.lost,
+                "replay_restarts": self.replay_counters.restarts,
                 "replay_lost_chunks": streams.get("lost", 0),
                 "replay_duplicated_chunks": streams.get("duplicated", 0),
                 "replay_late_chunks": streams.get("out_of_order", 0),

@@ -59,8 +59,15 @@ class Prefetcher:
         return None
 
     def _run(self) -> None:
+        answering = True
         while not self._stop.is_set():
             batch = self._fetch()
+            if (batch is not None) != answering:
+                answering = batch is not None
+                if answering:
+                    log.info("the replay answers again: training goes on")
+                else:
+                    log.warning("no replay answers on replay/sample: training pauses until one does")
             if batch is not None and batch.status == "rate_limited":
                 self.rate_limited += 1
                 self._stop.wait(self.RATE_LIMITED_WAIT_S)  # the actors are behind: let them insert
@@ -110,7 +117,11 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
     monitor = Monitor(restored.get("fleet"))
     with open_client(settings.router) as session:
         monitor.attach(session, keys)
-        weights = WeightsBroadcaster(session, keys, restored.get("weights_version", 0))
+        heard = monitor.newest_policy_version(wait_s=3.0)
+        if heard > restored.get("weights_version", 0):
+            log.info("actors act with weights v%d, newer than the checkpoint's v%d: versions "
+                     "go on from v%d", heard, restored.get("weights_version", 0), heard + 1)
+        weights = WeightsBroadcaster(session, keys, max(heard, restored.get("weights_version", 0)))
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
         prefetch = Prefetcher(session, keys, settings, stop, monitor.rejections)
@@ -128,7 +139,7 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                     "learner_rate_limited": prefetch.rate_limited,
                     "rejected": monitor.rejections.snapshot()}
 
-        metrics = MetricsLog(run_dir, time.time(), counters(None))
+        metrics = MetricsLog(run_dir, time.time())
         if not resume:
             metrics.settings(settings)
         log.info("learner %s: run %s, algo %s on %s, updates %d, weights v%d, log %s every %.0f s",
@@ -137,7 +148,11 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                  settings.log_interval_s)
 
         def save_checkpoint() -> None:
+            nonlocal next_checkpoint
             checkpoint.save(ckpt_dir, trainer, weights.version, monitor.carried())
+            next_checkpoint = time.monotonic() + settings.checkpoint_interval_s
+
+        next_checkpoint = time.monotonic() + settings.checkpoint_interval_s
 
         def log_window() -> None:
             metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
@@ -162,6 +177,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                 if trainer.updates % settings.checkpoint_every == 0:
                     save_checkpoint()
             now = time.monotonic()
+            if settings.checkpoint_interval_s > 0 and now >= next_checkpoint and trainer.updates:
+                save_checkpoint()
             if now >= next_progress:
                 env_steps = monitor.env_steps()
                 if 0 < settings.total_env_steps <= env_steps:

@@ -59,6 +59,8 @@ class LearnerSettings:
     """Seconds between two lines of the learner log (and rows of metrics.jsonl)."""
     checkpoint_every: int = 5_000
     """Gradient steps between two checkpoints (one is also written on SIGTERM)."""
+    checkpoint_interval_s: float = 60.0
+    """Seconds between two checkpoints, whatever the updates: a kill loses at most this much training (0: off)."""
     resume: ResumeMode = "no"
     """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
