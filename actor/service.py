@@ -5,7 +5,6 @@ import logging
 import os
 import socket
 import threading
-import time
 import zlib
 
 import numpy as np
@@ -13,45 +12,16 @@ import torch
 import zenoh
 
 from proto.keys import Keys
-from proto.messages import (FRAME_H, FRAME_W, ActorStatus, Credit, CreditRequest, Episode,
-                            Progress, TransitionChunk, WireError, Weights, decode, encode)
+from proto.messages import ActorStatus, Episode, Progress, WireError, Weights, decode, encode
 from proto.network import QNetwork, WeightsMismatch, architecture_id, load_weights
 from proto.transport import Rejections, defended, open_client, reliable_publisher, status_publisher
 
+from .chunks import ChunkStream, InsertCredit
 from .env import ChromeDinoEnv
 from .inference import GreedyQ
 from .settings import ActorSettings
 
 log = logging.getLogger("actor")
-
-
-class _Chunk:
-    """The steps not yet published."""
-
-    def __init__(self, capacity: int) -> None:
-        self.frames = np.zeros((capacity, FRAME_H, FRAME_W), np.uint8)
-        self.first = np.zeros(capacity, np.uint8)
-        self.actions = np.zeros(capacity, np.uint8)
-        self.rewards = np.zeros(capacity, np.float32)
-        self.terminals = np.zeros(capacity, np.uint8)
-        self.epsilons = np.zeros(capacity, np.float32)
-        self.n = 0
-
-    def add(self, frame, first, action, reward, terminal, epsilon) -> None:
-        i = self.n
-        self.frames[i], self.first[i], self.actions[i] = frame, first, action
-        self.rewards[i], self.terminals[i], self.epsilons[i] = reward, terminal, epsilon
-        self.n += 1
-
-    def full(self) -> bool:
-        return self.n == len(self.first)
-
-    def take(self, actor: str, incarnation: int, seq: int, policy_version: int) -> TransitionChunk:
-        n, self.n = self.n, 0
-        return TransitionChunk(actor, incarnation, seq, policy_version, self.frames[:n].copy(),
-                               self.first[:n].copy(), self.actions[:n].copy(),
-                               self.rewards[:n].copy(), self.terminals[:n].copy(),
-                               self.epsilons[:n].copy())
 
 
 class EpsilonGreedy:
@@ -102,63 +72,6 @@ class EpsilonGreedy:
         return self.greedy(obs)
 
 
-class InsertCredit:
-    """Asks the replay's rate limiter before each chunk: back-pressure, never dropped data.
-
-    The question for the next chunk goes out as soon as the last one is published (``ask``),
-    so its answer is usually back before the chunk is full: the game waits on a round trip
-    to the replay only when the limiter refuses.
-    """
-
-    RETRY_S = 0.01
-
-    def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str) -> None:
-        self._querier = session.declare_querier(keys.credit, timeout=2.0)
-        self._actor = actor_id
-        self._asked = None  # the replies to the question sent ahead
-        self._waited_s = 0.0
-        self._since: float | None = None
-
-    @property
-    def waited_s(self) -> float:
-        """Seconds spent waiting so far, the current wait included."""
-        since = self._since
-        return self._waited_s + (time.monotonic() - since if since is not None else 0.0)
-
-    def ask(self, steps: int) -> None:
-        """Send the question for a chunk of up to ``steps`` steps; the answer comes later."""
-        self._asked = self._querier.get(payload=encode(CreditRequest(self._actor, steps)))
-
-    def drain(self) -> None:
-        """Wait for the answer to the question sent ahead. Puts and queries share one link
-        and one priority, in order: once the answer is back, the replay has everything
-        published before the question (closing the session earlier would drop it)."""
-        replies, self._asked = self._asked, None
-        for _ in replies or ():
-            pass
-
-    def wait(self, steps: int, stop: threading.Event) -> None:
-        """Return once the replay grants ``steps`` steps (or ``stop`` is set)."""
-        self._since = time.monotonic()
-        while not stop.is_set():
-            if self._asked is None:
-                self.ask(steps)
-            replies, self._asked = self._asked, None
-            granted = None
-            for reply in replies:
-                if reply.ok is not None:
-                    try:
-                        granted = decode(reply.ok.payload.to_bytes(), Credit).granted
-                    except WireError:
-                        pass
-            if granted:
-                break
-            # Refused, or no replay to ask: hold the chunk (and the game) and ask again.
-            stop.wait(self.RETRY_S if granted is False else 0.5)
-        self._waited_s += time.monotonic() - self._since
-        self._since = None
-
-
 def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> None:
     for reply in session.get(keys.weights_latest, timeout=3.0):
         if reply.ok is not None:
@@ -188,7 +101,6 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
           policy: EpsilonGreedy, session: zenoh.Session, stop: threading.Event) -> None:
     session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
     session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
-    chunks = reliable_publisher(session, keys.transitions(actor_id))
     credit = InsertCredit(session, keys, actor_id)
     episodes_pub = reliable_publisher(session, keys.episodes(actor_id))
     status_pub = status_publisher(session, keys.actor_status(actor_id))
@@ -197,13 +109,12 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     policy.refresh()
     log.info("actor %s up: run %s, weights v%d", actor_id, settings.run, policy.version)
 
-    chunk = _Chunk(settings.chunk_steps)
-    # This process's life: a restart under the same id is a new stream, never a duplicate.
-    incarnation = time.time_ns()
-    seq = env_steps = episodes = 0
+    chunks = ChunkStream(session, keys, actor_id, settings.chunk_steps, lambda: policy.version,
+                         credit, stop)
+    env_steps = episodes = 0
 
     def status() -> bytes:
-        return encode(ActorStatus(actor_id, incarnation, env_steps, episodes, policy.version,
+        return encode(ActorStatus(actor_id, chunks.incarnation, env_steps, episodes, policy.version,
                                   policy.epsilon, sum(policy.rejections.snapshot().values()),
                                   credit.waited_s))
 
@@ -215,17 +126,8 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     beat = threading.Thread(target=heartbeat, name="status", daemon=True)
     beat.start()
 
-    def flush() -> None:
-        nonlocal seq
-        if chunk.n:
-            credit.wait(chunk.n, stop)
-            chunks.put(encode(chunk.take(actor_id, incarnation, seq, policy.version)))
-            seq += 1
-            credit.ask(settings.chunk_steps)
-
-    credit.ask(settings.chunk_steps)
     obs, info = env.reset(seed=seed)
-    chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
+    chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
     while not stop.is_set():
         policy.refresh()
         epsilon = policy.epsilon
@@ -235,20 +137,17 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
         if info.get("browser_restarted"):
             log.warning("actor %s: the browser was restarted; episode truncated", actor_id)
         else:
-            chunk.add(obs[-1], 0, action, reward, int(terminated), epsilon)
+            chunks.add(obs[-1], 0, action, reward, int(terminated), epsilon)
         if terminated or truncated:
             episodes += 1
             episodes_pub.put(encode(Episode(actor_id, info["score"], info["steps"], bool(truncated),
                                             info["speed"], info.get("crashed_into", ""))))
-            flush()
+            chunks.flush()
             obs, info = env.reset()
-            chunk.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
-        if chunk.full():
-            flush()
+            chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
     beat.join()
-    flush()
     status_pub.put(status())
-    credit.drain()
+    chunks.close()
     token.undeclare()
     log.info("actor %s stopping after %d steps, %d episodes, %.1f s waiting for the replay",
              actor_id, env_steps, episodes, credit.waited_s)

@@ -25,6 +25,7 @@ import argparse
 import base64
 import multiprocessing as mp
 import statistics
+import threading
 import time
 
 import numpy as np
@@ -126,15 +127,16 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
     """
     import torch
 
+    from actor.chunks import ChunkStream
     from actor.env import ChromeDinoEnv
     from actor.service import EpsilonGreedy
     from proto.keys import Keys
-    from proto.messages import TransitionChunk, encode
-    from proto.transport import open_client, reliable_publisher
+    from proto.transport import open_client
 
     torch.set_num_threads(1)
     router = free_endpoint()
-    key = Keys(f"bench-env-{int(time.time())}").transitions("bench-0")
+    keys = Keys(f"bench-env-{int(time.time())}")
+    key = keys.transitions("bench-0")
     ctx = mp.get_context("spawn")
     ready, done, counts = ctx.Event(), ctx.Event(), ctx.Queue()
     router_proc = spawn("router", "--listen", router)
@@ -142,7 +144,6 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
     env = ChromeDinoEnv()
     rates: dict[str, list[float]] = {"actor": [], "torch_forward": []}
     splits: dict[str, list[dict]] = {"actor": [], "torch_forward": []}
-    sent_steps = 0
     try:
         sub.start()
         if not ready.wait(timeout=60):
@@ -157,31 +158,18 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
 
         choosers = {"actor": policy.act, "torch_forward": torch_forward}
         with open_client(router) as session:
-            pub = reliable_publisher(session, key)
+            # The actor's own chunking and publishing, with no rate limiter to ask.
+            chunks = ChunkStream(session, keys, "bench-0", chunk_steps, lambda: 1, None,
+                                 threading.Event())
             deadline = time.monotonic() + 10
-            while not pub.matching_status.matching and time.monotonic() < deadline:
+            while not chunks.matching() and time.monotonic() < deadline:
                 time.sleep(0.05)
-            frames = np.zeros((chunk_steps, 80, 80), np.uint8)
-            first = np.zeros(chunk_steps, np.uint8)
-            actions = np.zeros(chunk_steps, np.uint8)
-            rewards = np.zeros(chunk_steps, np.float32)
-            terminals = np.zeros(chunk_steps, np.uint8)
-            epsilons = np.full(chunk_steps, 0.05, np.float32)
-            seq = 0
-
-            def flush(n: int) -> None:
-                nonlocal seq, sent_steps
-                pub.put(encode(TransitionChunk("bench-0", 0, seq, 1, frames[:n].copy(), first[:n].copy(),
-                                               actions[:n].copy(), rewards[:n].copy(),
-                                               terminals[:n].copy(), epsilons[:n].copy())))
-                seq += 1
-                sent_steps += n
-
             obs, _ = env.reset(seed=0)
             clock = time.perf_counter
             for _ in range(rounds):
                 for name, choose in choosers.items():
-                    n, i, start = 0, 0, clock()
+                    n, start = 0, clock()
+                    chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
                     t_choose = t_env = t_publish = 0.0
                     while n % 16 or clock() - start < seconds:
                         t0 = clock()
@@ -189,23 +177,16 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
                         t1 = clock()
                         obs, reward, terminated, truncated, _ = env.step(action)
                         t2 = clock()
-                        frames[i], first[i], actions[i] = obs[-1], 0, action
-                        rewards[i], terminals[i] = reward, terminated
-                        i += 1
+                        chunks.add(obs[-1], 0, action, reward, int(terminated), policy.epsilon)
                         n += 1
                         if terminated or truncated:
-                            flush(i)
+                            chunks.flush()
                             obs, _ = env.reset()
-                            frames[0], first[0], i = obs[-1], 1, 1
-                        elif i == chunk_steps:
-                            flush(i)
-                            i = 0
+                            chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
                         t_choose, t_env, t_publish = (t_choose + t1 - t0, t_env + t2 - t1,
                                                       t_publish + clock() - t2)
-                    if i:
-                        flush(i)
+                    chunks.flush()
                     obs, _ = env.reset()
-                    frames[0], first[0], i = obs[-1], 1, 1
                     rates[name].append(n / (clock() - start))
                     split = {"choose": t_choose / n * 1e3, "env_step": t_env / n * 1e3,
                              "publish_and_resets": t_publish / n * 1e3}
@@ -213,6 +194,8 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
                     print(f"  actor loop ({name}) round {len(rates[name])}: {rates[name][-1]:.1f} "
                           "steps/s; ms per step: " + ", ".join(f"{k} {v:.2f}" for k, v in split.items()),
                           flush=True)
+            chunks.close()
+            sent_steps = chunks.sent
         done.set()
         received = counts.get(timeout=30)
     finally:

@@ -3,7 +3,7 @@
 Inserts/s: chunks of 32 random frames published to ``dino replay`` as fast as the
 publisher goes, counted by the replay's own ``inserted`` counter. Samples/s and batch
 round trip: sequential ``get`` of batches through the router. Resident MB: the replay
-process's VmRSS at 50,000 transitions. The in-process FrameRing gives the ceiling.
+process's VmRSS at 50,000 transitions. The in-process Table gives the ceiling.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import numpy as np
 from proto.keys import Keys
 from proto.messages import Batch, ReplayStats, SampleRequest, decode, encode
 from proto.transport import open_client, reliable_publisher
-from replay.storage import FrameRing
+from replay.table import Table
 
 from .common import emit, free_endpoint, median, random_chunks, spawn, stop
 
@@ -29,7 +29,7 @@ def _rss_mb(pid: int) -> float:
 
 
 def in_process(transitions: int, batch: int, seconds: float) -> dict:
-    ring = FrameRing(transitions)
+    ring = Table(transitions)
     chunks = list(random_chunks("p", 64))
     start, n = time.perf_counter(), 0
     while ring.size < transitions or time.perf_counter() - start < 1.0:

@@ -2,6 +2,10 @@
 from __future__ import annotations
 
 
+class DeadlockRisk(ValueError):
+    pass
+
+
 class SampleToInsertRatio:
     """Keeps transitions sampled close to ``samples_per_insert`` x transitions inserted.
 
@@ -17,6 +21,13 @@ class SampleToInsertRatio:
         buffer = tolerance * samples_per_insert
         self._min_diff = samples_per_insert * min_size - buffer
         self._max_diff = samples_per_insert * min_size + buffer
+        # As Reverb does: a window narrower than one insert's or one sample's step of the
+        # diff could block both sides for good.
+        if self.enabled and self._max_diff - self._min_diff < 2 * max(1.0, samples_per_insert):
+            raise DeadlockRisk(f"--rate-tolerance {tolerance:g} is too small for "
+                             f"--samples-per-insert {samples_per_insert:g}: inserts and samples "
+                             f"could block each other for good; give at least "
+                             f"{max(1.0, 1 / samples_per_insert):g}")
 
     @property
     def enabled(self) -> bool:
@@ -28,9 +39,13 @@ class SampleToInsertRatio:
     def can_sample(self, size: int, inserted: int, sampled: int, n: int) -> bool:
         if size < self.min_size:
             return False
-        return not self.enabled or self._diff(inserted, sampled) - n >= self._min_diff
+        # A batch wider than the whole window goes once the learner is as far behind as
+        # it may be: else it would wait for ever.
+        diff = self._diff(inserted, sampled)
+        return not self.enabled or diff - n >= self._min_diff or diff >= self._max_diff
 
     def can_insert(self, size: int, inserted: int, sampled: int, n: int) -> bool:
         if not self.enabled or size < self.min_size:
             return True
-        return self._diff(inserted, sampled) + n * self.samples_per_insert <= self._max_diff
+        diff = self._diff(inserted, sampled)
+        return diff + n * self.samples_per_insert <= self._max_diff or diff <= self._min_diff

@@ -18,7 +18,8 @@ from proto.transport import MSGPACK, Rejections, defended, open_client, status_p
 
 from .rate_limiter import SampleToInsertRatio
 from .settings import ReplaySettings
-from .storage import FrameRing, empty_batch
+from .storage import empty_batch
+from .table import Table
 
 log = logging.getLogger("replay")
 
@@ -95,7 +96,7 @@ class Replay:
 
     def __init__(self, settings: ReplaySettings) -> None:
         self.settings = settings
-        self.ring = FrameRing(settings.capacity, prioritized=settings.prioritized,
+        self.table = Table(settings.capacity, prioritized=settings.prioritized,
                               alpha=settings.alpha)
         self.limiter = SampleToInsertRatio(settings.samples_per_insert, settings.min_size,
                                            settings.rate_tolerance)
@@ -115,38 +116,38 @@ class Replay:
             if continues is None:
                 return
             stream.policy_version = chunk.policy_version
-            self.inserted += self.ring.add(chunk.actor, chunk.frames, chunk.first, chunk.actions,
+            self.inserted += self.table.add(chunk.actor, chunk.frames, chunk.first, chunk.actions,
                                            chunk.rewards, chunk.terminals, chunk.epsilons,
                                            continues=continues)
 
     def sample(self, request: SampleRequest):
         with self._lock:
-            size = self.ring.size
+            size = self.table.size
             if not self.limiter.can_sample(size, self.inserted, self.sampled, request.batch):
                 status = "min_size" if size < self.limiter.min_size else "rate_limited"
                 self.waits["sample"] += status == "rate_limited"
                 return empty_batch(request.n_step, status)
-            batch = self.ring.sample(request.batch, self.rng, request.n_step)
+            batch = self.table.sample(request.batch, self.rng, request.n_step)
             self.sampled += len(batch)
             return batch
 
     def credit(self, request: CreditRequest) -> Credit:
         with self._lock:
-            granted = self.limiter.can_insert(self.ring.size, self.inserted, self.sampled,
+            granted = self.limiter.can_insert(self.table.size, self.inserted, self.sampled,
                                               request.steps)
             self.waits["insert"] += not granted
             return Credit(granted)
 
     def update_priorities(self, msg: PriorityUpdate, _where: str = "") -> None:
         with self._lock:
-            self.priorities_updated += self.ring.update_priorities(msg.ids, msg.priorities)
+            self.priorities_updated += self.table.update_priorities(msg.ids, msg.priorities)
 
     def stats(self) -> ReplayStats:
         """Counters; ``actors`` only those heard from in the last ACTIVE_S seconds, the
         totals over every actor ever seen."""
         with self._lock:
             recent = time.monotonic() - ACTIVE_S
-            return ReplayStats(size=self.ring.size, capacity=self.ring.capacity,
+            return ReplayStats(size=self.table.size, capacity=self.table.capacity,
                                inserted=self.inserted, sampled=self.sampled,
                                rejected=self.rejections.snapshot(),
                                actors={k: s.as_dict() for k, s in self.streams.items()
@@ -159,12 +160,12 @@ class Replay:
     def save(self, path: Path) -> None:
         with self._lock:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self.ring.save(path, {"inserted": self.inserted, "sampled": self.sampled,
+            self.table.save(path, {"inserted": self.inserted, "sampled": self.sampled,
                                   "streams": {k: s.as_dict() for k, s in self.streams.items()}})
 
     def load(self, path: Path) -> None:
         with self._lock:
-            extra = self.ring.load(path)
+            extra = self.table.load(path)
             self.inserted, self.sampled = extra["inserted"], extra["sampled"]
             self.streams = {k: _ActorStream.from_dict(v) for k, v in extra["streams"].items()}
 
@@ -218,7 +219,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
             replay.load(snapshot)
         except (ValueError, KeyError, OSError) as exc:
             raise SnapshotError(f"cannot resume from {snapshot}: {exc}") from None
-        log.info("replay resumed %d transitions from %s", replay.ring.size, snapshot)
+        log.info("replay resumed %d transitions from %s", replay.table.size, snapshot)
     with open_client(settings.router) as session:
         session.declare_subscriber(keys.all_transitions,
                                    defended(TransitionChunk, replay.insert, replay.rejections))

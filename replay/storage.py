@@ -1,20 +1,13 @@
-"""Frame-deduplicated replay storage: one ring of frames shared by all actors."""
-from __future__ import annotations
+"""Frame-deduplicated replay storage: one ring of frames shared by all actors.
 
-import json
-import os
-from pathlib import Path
+Storage only: it holds frames and transitions, links them into episodes, evicts the
+oldest and gathers batches from the slots a selector (``selectors.py``) picks.
+"""
+from __future__ import annotations
 
 import numpy as np
 
-from proto.messages import FRAME_H, FRAME_W, STACK, Batch
-
-from .sum_tree import SumTree
-
-NO_ACTION = 255
-"""``Batch.next_actions`` value where the next action is unknown or the episode ended."""
-
-_REJECTION_ROUNDS = 8
+from proto.messages import FRAME_H, FRAME_W, STACK, UNKNOWN_ACTION, Batch
 
 
 class FrameRing:
@@ -26,17 +19,20 @@ class FrameRing:
     the start of the episode by repeating its first frame) and, for a transition,
     ``need``: the oldest wid its s and s' use. A transition can be sampled iff
     ``need >= oldest``; every slot that holds no transition has ``need < oldest``.
+
+    ``listener`` (a selector) hears of each added and evicted slot.
     """
 
-    def __init__(self, capacity: int, headroom: int | None = None, prioritized: bool = False,
-                 alpha: float = 0.6) -> None:
-        """``prioritized``: sample in proportion to priority ** ``alpha``, else uniformly."""
+    ARRAYS = ("_frames", "_stack", "_need", "_next", "_actions", "_rewards", "_terminals",
+              "_epsilons")
+
+    def __init__(self, capacity: int, headroom: int | None = None) -> None:
         if headroom is None:
             headroom = capacity // 32 + 64
         if capacity < 1 or headroom < 0:
             raise ValueError(f"capacity {capacity}, headroom {headroom}")
         self._capacity = capacity
-        self._slots = slots = capacity + headroom
+        self.slots = slots = capacity + headroom
         self._frames = np.zeros((slots, FRAME_H, FRAME_W), np.uint8)
         self._stack = np.zeros((slots, STACK), np.int64)
         self._need = np.full(slots, -1, np.int64)  # -1: not a transition
@@ -45,15 +41,12 @@ class FrameRing:
         self._rewards = np.zeros(slots, np.float32)
         self._terminals = np.zeros(slots, np.uint8)
         self._epsilons = np.zeros(slots, np.float32)
-        self._oldest = 0
-        self._next_wid = 0
+        self.oldest = 0
+        self.next_wid = 0
         self._held = 0  # transitions whose own frame is held, sampleable or not
         self._last: dict[str, int] = {}  # actor -> wid of its newest frame
         self._size: int | None = 0  # cached until the next add
-        self.prioritized = prioritized
-        self.alpha = alpha
-        self._tree = SumTree(slots) if prioritized else None
-        self._max_priority = 1.0  # new transitions get the highest priority seen
+        self.listener = None
 
     @property
     def capacity(self) -> int:
@@ -64,14 +57,25 @@ class FrameRing:
     def size(self) -> int:
         """The number of transitions that can be sampled now."""
         if self._size is None:
-            self._size = int(np.count_nonzero(self._need >= self._oldest))
+            self._size = int(np.count_nonzero(self._need >= self.oldest))
         return self._size
 
     def nbytes(self) -> int:
         """Bytes held by the numpy arrays."""
-        return sum(a.nbytes for a in (self._frames, self._stack, self._need, self._next,
-                                      self._actions, self._rewards, self._terminals,
-                                      self._epsilons))
+        return sum(getattr(self, name).nbytes for name in self.ARRAYS)
+
+    def sampleable(self, slot: np.ndarray) -> np.ndarray:
+        """Which of these slots hold a transition that can be sampled now."""
+        return self._need[slot] >= self.oldest
+
+    def sampleable_slots(self) -> np.ndarray:
+        return np.flatnonzero(self._need >= self.oldest)
+
+    def held(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The slots of transition ids (wids) and which of them are still held."""
+        ids = np.asarray(ids, np.int64)
+        slot = ids % self.slots
+        return slot, (ids >= self.oldest) & (ids < self.next_wid) & self.sampleable(slot)
 
     def add(self, actor: str, frames: np.ndarray, first: np.ndarray, actions: np.ndarray,
             rewards: np.ndarray, terminals: np.ndarray, epsilons: np.ndarray,
@@ -86,22 +90,22 @@ class FrameRing:
         if not (len(frames) == len(actions) == len(rewards) == len(terminals)
                 == len(epsilons) == n):
             raise ValueError("chunk arrays differ in length")
-        if n > self._slots:
-            cut = n - self._slots
+        if n > self.slots:
+            cut = n - self.slots
             frames, first, actions = frames[cut:], first[cut:], actions[cut:]
             rewards, terminals, epsilons = rewards[cut:], terminals[cut:], epsilons[cut:]
-            n, continues = self._slots, False
+            n, continues = self.slots, False
         if n == 0:
             return 0
-        slots, base = self._slots, self._next_wid
-        self._evict_before(base + n - self._slots)
+        slots, base = self.slots, self.next_wid
+        self._evict_before(base + n - self.slots)
 
         first_l = first.tolist()
         # A reset frame's terminal flag is unused; store 0 so that it never breaks a link.
         ends = np.where(first != 0, 0, terminals).astype(np.uint8)
         ends_l = ends.tolist()
         prev = self._last.get(actor, -1) if continues else -1
-        if prev >= 0 and (prev < self._oldest or self._terminals[prev % slots]):
+        if prev >= 0 and (prev < self.oldest or self._terminals[prev % slots]):
             prev = -1
         prev_stack = self._stack[prev % slots].tolist() if prev >= 0 else []
         stacks: list[list[int]] = []
@@ -133,22 +137,19 @@ class FrameRing:
         self._epsilons[idx] = epsilons
         if preds:
             self._next[np.asarray(preds) % slots] = succs
-        if self._tree is not None:
-            self._tree.set(idx, np.where(np.asarray(need) >= 0, self._max_priority ** self.alpha, 0.0))
-        self._next_wid = base + n
+        if self.listener is not None:
+            self.listener.inserted(idx, np.asarray(need) >= 0)
+        self.next_wid = base + n
         self._last[actor] = base + n - 1
         self._held += len(succs)
         self._evict_excess()
         self._size = None
         return len(succs)
 
-    def sample(self, batch: int, rng: np.random.Generator, n_step: int = 1) -> Batch:
-        """``batch`` transitions of up to ``n_step`` steps, drawn with replacement
-        (uniformly, or by priority); empty if none are held."""
-        if self.size == 0 or batch <= 0:
-            return empty_batch(n_step)
-        sel = self._draw_prioritized(batch, rng) if self._tree is not None else self._draw(batch, rng)
-        slots = self._slots
+    def gather(self, sel: np.ndarray, n_step: int, probs: np.ndarray, prioritized: bool) -> Batch:
+        """The batch of the transitions in slots ``sel``, each followed for up to ``n_step``
+        steps along its episode."""
+        batch, slots = len(sel), self.slots
         chain = np.empty((batch, STACK + n_step), np.int64)
         chain[:, 0] = self._need[sel]
         chain[:, 1:STACK + 1] = self._stack[sel]
@@ -168,133 +169,54 @@ class FrameRing:
         nxt = self._next[cur]
         has_next = nxt >= 0
         nslot = nxt % slots
-        own_wid = self._stack[sel, -1]
-        weights = self._tree.get(sel) / self._tree.total if self._tree is not None else None
         return Batch(
             frames=self._frames[chain % slots],
             actions=self._actions[sel],
             rewards=rewards,
             steps=steps,
             terminals=self._terminals[cur],
-            next_actions=np.where(has_next, self._actions[nslot], NO_ACTION).astype(np.uint8),
+            next_actions=np.where(has_next, self._actions[nslot], UNKNOWN_ACTION).astype(np.uint8),
             next_epsilons=np.where(has_next, self._epsilons[nslot], self._epsilons[cur]).astype(np.float32),
-            ids=own_wid,
-            probs=(weights if weights is not None else np.full(batch, 1.0 / self.size)).astype(np.float32),
-            size=self.size, prioritized=self._tree is not None,
+            ids=self._stack[sel, -1],
+            probs=probs.astype(np.float32),
+            size=self.size, prioritized=prioritized,
         )
 
-    def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> int:
-        """Set the priorities of transitions still held; returns how many were."""
-        if self._tree is None:
-            return 0
-        ids = np.asarray(ids, np.int64)
-        slot = ids % self._slots
-        held = (ids >= self._oldest) & (ids < self._next_wid) & (self._need[slot] >= self._oldest)
-        if held.any():
-            p = np.asarray(priorities, np.float64)[held]
-            self._max_priority = max(self._max_priority, float(p.max()))
-            self._tree.set(slot[held], p ** self.alpha)
-        return int(held.sum())
+    def state(self) -> tuple[dict, dict]:
+        """What a snapshot keeps: scalar fields and arrays."""
+        meta = {"capacity": self._capacity, "slots": self.slots, "oldest": self.oldest,
+                "next_wid": self.next_wid, "held": self._held, "last": self._last}
+        return meta, {name: getattr(self, name) for name in self.ARRAYS}
 
-    def _draw_prioritized(self, batch: int, rng: np.random.Generator) -> np.ndarray:
-        """Slots drawn in proportion to their priority; stale leaves are zeroed and redrawn."""
-        out = np.empty(batch, np.int64)
-        todo = np.arange(batch)
-        for _ in range(_REJECTION_ROUNDS):
-            total = self._tree.total
-            if total <= 0:
-                break
-            # Stratified: one draw in each of len(todo) equal slices of the total mass.
-            mass = (np.arange(len(todo)) + rng.random(len(todo))) * (total / len(todo))
-            slot = self._tree.find(np.minimum(mass, np.nextafter(total, 0)))
-            ok = (self._need[slot] >= self._oldest) & (self._tree.get(slot) > 0)
-            out[todo[ok]] = slot[ok]
-            if not ok.all():
-                self._tree.set(slot[~ok], 0.0)  # a transition whose older frames are gone
-            todo = todo[~ok]
-            if len(todo) == 0:
-                return out
-        out[todo] = self._draw(len(todo), rng)
-        return out
-
-    _ARRAYS = ("_frames", "_stack", "_need", "_next", "_actions", "_rewards", "_terminals",
-               "_epsilons")
-
-    def save(self, path: Path, extra: dict) -> None:
-        """Write everything to ``path`` atomically (a temporary file, then a rename)."""
-        meta = {"capacity": self._capacity, "slots": self._slots, "oldest": self._oldest,
-                "next_wid": self._next_wid, "held": self._held, "last": self._last,
-                "prioritized": self.prioritized, "alpha": self.alpha,
-                "max_priority": self._max_priority, "extra": extra}
-        arrays = {name: getattr(self, name) for name in self._ARRAYS}
-        if self._tree is not None:
-            arrays["tree"] = self._tree.state()
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-
-    def load(self, path: Path) -> dict:
-        """Restore a snapshot written by ``save`` into this (empty) ring; returns its extra."""
-        with np.load(path) as data:
-            meta = json.loads(data["meta"].tobytes())
-            if (meta["capacity"], meta["slots"], meta["prioritized"]) != (
-                    self._capacity, self._slots, self.prioritized):
-                raise ValueError(
-                    f"snapshot holds capacity {meta['capacity']} (prioritized: "
-                    f"{meta['prioritized']}), this replay {self._capacity} (prioritized: "
-                    f"{self.prioritized})")
-            for name in self._ARRAYS:
-                getattr(self, name)[:] = data[name]
-            if self._tree is not None:
-                self._tree.load(data["tree"])
-        self._oldest, self._next_wid, self._held = meta["oldest"], meta["next_wid"], meta["held"]
+    def restore(self, meta: dict, arrays) -> None:
+        if (meta["capacity"], meta["slots"]) != (self._capacity, self.slots):
+            raise ValueError(f"snapshot holds capacity {meta['capacity']}, this replay {self._capacity}")
+        for name in self.ARRAYS:
+            getattr(self, name)[:] = arrays[name]
+        self.oldest, self.next_wid, self._held = meta["oldest"], meta["next_wid"], meta["held"]
         self._last = {k: int(v) for k, v in meta["last"].items()}
-        self._max_priority = meta["max_priority"]
         self._size = None
-        return meta["extra"]
-
-    def _draw(self, batch: int, rng: np.random.Generator) -> np.ndarray:
-        """Slots of ``batch`` sampleable transitions, uniform with replacement."""
-        window = self._next_wid - self._oldest
-        accept = self.size / window
-        if accept >= 0.25:
-            draws = int(batch / accept * 1.25) + 16
-            got: list[np.ndarray] = []
-            have = 0
-            for _ in range(_REJECTION_ROUNDS):
-                slot = rng.integers(self._oldest, self._next_wid, size=draws) % self._slots
-                slot = slot[self._need[slot] >= self._oldest]
-                got.append(slot)
-                have += len(slot)
-                if have >= batch:
-                    return np.concatenate(got)[:batch]
-        # Few sampleable transitions in the window: list them instead of rejecting.
-        valid = np.flatnonzero(self._need >= self._oldest)
-        return valid[rng.integers(0, len(valid), size=batch)]
 
     def _evict_excess(self) -> None:
         """Drop the oldest frames until at most ``capacity`` transitions are held."""
         while self._held > self._capacity:
             excess = self._held - self._capacity
             # Reset frames are few, so the excess-th oldest transition is usually close.
-            end = min(self._next_wid, self._oldest + 2 * excess + 64)
-            pos = np.flatnonzero(self._need[np.arange(self._oldest, end) % self._slots] >= 0)
+            end = min(self.next_wid, self.oldest + 2 * excess + 64)
+            pos = np.flatnonzero(self._need[np.arange(self.oldest, end) % self.slots] >= 0)
             if len(pos) >= excess:
-                end = self._oldest + int(pos[excess - 1]) + 1
+                end = self.oldest + int(pos[excess - 1]) + 1
             self._evict_before(end)
 
     def _evict_before(self, wid: int) -> None:
         """Drop every frame older than ``wid``."""
-        if wid <= self._oldest:
+        if wid <= self.oldest:
             return
-        idx = np.arange(self._oldest, wid) % self._slots
+        idx = np.arange(self.oldest, wid) % self.slots
         self._held -= int(np.count_nonzero(self._need[idx] >= 0))
-        self._oldest = wid
-        if self._tree is not None and len(idx):
-            self._tree.set(idx[-self._slots:], 0.0)
+        self.oldest = wid
+        if self.listener is not None and len(idx):
+            self.listener.evicted(idx[-self.slots:])
 
 
 def empty_batch(n_step: int = 1, status: str = "ok") -> Batch:

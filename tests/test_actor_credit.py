@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from actor.service import InsertCredit
+from actor.chunks import InsertCredit
 from bench.common import random_chunks
 from conftest import dino, wait_for
 from proto.keys import Keys

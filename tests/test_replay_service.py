@@ -53,6 +53,17 @@ def test_rate_limiter_keeps_the_ratio_within_tolerance():
     assert off.can_sample(100, 100, 10**9, 16) and off.can_insert(100, 10**9, 0, 32)
 
 
+def test_rate_limiter_refuses_a_window_that_could_deadlock():
+    from replay.rate_limiter import DeadlockRisk
+    with pytest.raises(DeadlockRisk, match="--rate-tolerance 0.1 is too small"):
+        SampleToInsertRatio(samples_per_insert=4, min_size=100, tolerance=0.1)
+    SampleToInsertRatio(samples_per_insert=4, min_size=100, tolerance=1)  # the narrowest safe
+    # A batch wider than the window still goes once the actors are held back.
+    r = SampleToInsertRatio(samples_per_insert=1, min_size=10, tolerance=5)
+    assert not r.can_insert(10, 15, 0, 1)
+    assert r.can_sample(10, 15, 0, 64)
+
+
 def test_replay_holds_actors_and_learner_to_the_ratio():
     replay = Replay(ReplaySettings(capacity=1000, min_size=50, samples_per_insert=2,
                                    rate_tolerance=20, snapshot_interval_s=0))

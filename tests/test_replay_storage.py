@@ -1,4 +1,5 @@
-"""FrameRing: stacks, episode boundaries, eviction, memory and sampling."""
+"""The replay table (FrameRing storage and its selectors): stacks, episode boundaries,
+eviction, memory and sampling."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,7 +8,8 @@ import numpy as np
 import pytest
 
 from proto.messages import FRAME_H, FRAME_W, STACK
-from replay.storage import NO_ACTION, FrameRing
+from proto.messages import UNKNOWN_ACTION as NO_ACTION
+from replay.table import Table
 
 Key = tuple[int, int, int]  # (actor, episode, step)
 
@@ -83,7 +85,7 @@ class Feeder:
     """
 
     def __init__(self, capacity: int, headroom: int | None = None) -> None:
-        self.ring = FrameRing(capacity, headroom)
+        self.ring = Table(capacity, headroom)
         self.capacity = capacity
         self.slots = capacity + (capacity // 32 + 64 if headroom is None else headroom)
         self.steps: dict[Key, Step] = {}
@@ -186,7 +188,7 @@ class Feeder:
 
 
 def test_empty_ring_samples_empty_batch():
-    ring = FrameRing(100)
+    ring = Table(100)
     b = ring.sample(16, np.random.default_rng(0))
     assert ring.size == 0 and len(b) == 0
     assert b.frames.shape == (0, STACK + 1, FRAME_H, FRAME_W)
@@ -265,7 +267,7 @@ def test_terminal_rewards_and_next_fields():
 
 
 def test_frame_after_terminal_never_links_even_without_reset_flag():
-    ring = FrameRing(100)
+    ring = Table(100)
     zeros = np.zeros(3, np.uint8)
     frames = np.stack([make_frame((5, 0, s)) for s in range(3)])
     ring.add("x", frames, np.array([1, 0, 0], np.uint8), zeros, np.zeros(3, np.float32),
@@ -297,7 +299,7 @@ def test_continues_false_breaks_the_link():
 
 
 def test_unknown_actor_or_evicted_predecessor_starts_a_run():
-    ring = FrameRing(10, headroom=0)
+    ring = Table(10, headroom=0)
 
     def add(actor: str, aid: int, steps: range) -> int:
         n = len(steps)
@@ -359,9 +361,9 @@ def test_chunk_longer_than_ring_keeps_newest_steps():
 
 
 def test_memory_for_50k_transitions():
-    ring = FrameRing(50_000)
+    ring = Table(50_000)
     assert ring.capacity == 50_000
-    assert ring.nbytes() <= 350e6
+    assert ring.ring.nbytes() <= 350e6
 
 
 def test_sampling_is_uniform():
@@ -386,7 +388,7 @@ def test_sampling_is_uniform():
     assert min(counts.values()) > 0
 
 
-def _episode(ring: FrameRing, actor: str, rewards: list[float], terminal: bool, tag: int) -> None:
+def _episode(ring: Table, actor: str, rewards: list[float], terminal: bool, tag: int) -> None:
     """One episode in one chunk: a reset frame, then one frame per reward; frame i is filled with tag + i."""
     n = len(rewards) + 1
     frames = np.stack([np.full((FRAME_H, FRAME_W), tag + i, np.uint8) for i in range(n)])
@@ -399,7 +401,7 @@ def _episode(ring: FrameRing, actor: str, rewards: list[float], terminal: bool, 
 
 
 def test_n_step_sums_and_next_states():
-    ring = FrameRing(100)
+    ring = Table(100)
     _episode(ring, "a", [1.0, 2.0, 3.0, 4.0, -10.0], terminal=True, tag=0)
     rng = np.random.default_rng(0)
     seen = {}
@@ -418,7 +420,7 @@ def test_n_step_sums_and_next_states():
 
 
 def test_n_step_stops_at_the_newest_frame():
-    ring = FrameRing(100)
+    ring = Table(100)
     _episode(ring, "a", [1.0, 1.0], terminal=False, tag=0)  # no successor of frame 2 yet
     b = ring.sample(64, np.random.default_rng(1), n_step=4)
     by_frame = {int(b.frames[i, STACK - 1, 0, 0]) + 1: int(b.steps[i]) for i in range(len(b))}
@@ -427,7 +429,7 @@ def test_n_step_stops_at_the_newest_frame():
 
 
 def test_prioritized_frequencies_follow_priorities():
-    ring = FrameRing(100, prioritized=True, alpha=1.0)
+    ring = Table(100, prioritized=True, alpha=1.0)
     _episode(ring, "a", [0.0] * 4, terminal=False, tag=0)
     rng = np.random.default_rng(2)
     all_ids = np.arange(1, 5)  # write ids of the 4 transitions (id 0 is the reset frame)
@@ -447,20 +449,20 @@ def test_prioritized_frequencies_follow_priorities():
 
 
 def test_alpha_flattens_priorities_and_stale_ids_are_ignored():
-    ring = FrameRing(10, headroom=0, prioritized=True, alpha=0.5)
+    ring = Table(10, headroom=0, prioritized=True, alpha=0.5)
     _episode(ring, "a", [0.0] * 3, terminal=False, tag=0)
     b = ring.sample(64, np.random.default_rng(3))
     ids = np.unique(b.ids)
     ring.update_priorities(ids, np.array([1.0, 4.0, 9.0]))
     b = ring.sample(1, np.random.default_rng(3))
-    assert sorted(set(np.round(ring._tree.get(ids % ring._slots), 6))) == [1.0, 2.0, 3.0]
+    assert sorted(set(np.round(ring.selector._tree.get(ids % ring.ring.slots), 6))) == [1.0, 2.0, 3.0]
     for _ in range(3):
         _episode(ring, "a", [0.0] * 3, terminal=False, tag=100)  # evicts the first episode
     assert ring.update_priorities(ids, np.array([5.0, 5.0, 5.0])) == 0
 
 
 def test_snapshot_round_trip(tmp_path):
-    ring = FrameRing(200, prioritized=True)
+    ring = Table(200, prioritized=True)
     for k in range(5):
         _episode(ring, f"a{k % 2}", [0.1] * 30, terminal=k % 2 == 0, tag=k * 40)
     b = ring.sample(8, np.random.default_rng(0))
@@ -469,7 +471,7 @@ def test_snapshot_round_trip(tmp_path):
     ring.save(path, {"inserted": 150})
     assert [p.name for p in tmp_path.iterdir()] == ["replay.npz"]
 
-    copy = FrameRing(200, prioritized=True)
+    copy = Table(200, prioritized=True)
     assert copy.load(path) == {"inserted": 150}
     assert copy.size == ring.size
     x = ring.sample(32, np.random.default_rng(5))
@@ -477,4 +479,4 @@ def test_snapshot_round_trip(tmp_path):
     for name in ("frames", "actions", "rewards", "terminals", "ids", "probs"):
         assert np.array_equal(getattr(x, name), getattr(y, name)), name
     with pytest.raises(ValueError, match="capacity"):
-        FrameRing(300).load(path)
+        Table(300).load(path)
