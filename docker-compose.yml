@@ -1,5 +1,5 @@
 # dino as containers: a Zenoh router, the replay, the learner and N actors.
-#   docker compose up -d                      train with the defaults below (1 actor)
+#   docker compose up -d                      train with the services' defaults (1 actor)
 #   docker compose up -d --scale actor=3      3 actors (or DINO_ACTORS=3 docker compose up -d)
 #   docker compose logs -f learner            the learner's throughput lines
 #   docker compose down                       stop; the runs volume (metrics, checkpoints,
@@ -7,10 +7,10 @@
 # Several machines: the router, replay and learner on one (DINO_ROUTER_BIND=0.0.0.0, TCP 7447
 # open), actors elsewhere with DINO_ROUTER=tcp/<that machine>:7447 and
 #   docker compose up -d --no-deps --scale actor=N actor
-# Every setting is an environment variable with a default: set it in the shell or in .env.
-# The main ones have their default written below; every other flag of a service (`dino
-# learner --help`, ...) is read from the DINO_<FLAG> variable listed under that service when
-# it is set, and keeps the service's own default when not. The replay and the learner go on
+# Every setting is an environment variable: set it in the shell or in .env. Each flag of a
+# service (`dino learner --help`, ...) is read from the DINO_<FLAG> variable listed under that
+# service when it is set, and keeps the service's own default when not; DINO_PRESET=paper
+# gives the paper's hyperparameters. The replay and the learner go on
 # with the run from the snapshot and checkpoint on the runs volume where there are some
 # (DINO_RESUME=auto), after `down` / `up` as after a restart; DINO_RESUME=no starts afresh.
 name: ${DINO_PROJECT:-dino}
@@ -58,8 +58,9 @@ services:
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
-      - DINO_CAPACITY=${DINO_CAPACITY:-50000}
-      - DINO_MIN_SIZE=${DINO_MIN_SIZE:-1000}
+      - DINO_PRESET
+      - DINO_CAPACITY
+      - DINO_MIN_SIZE
       - DINO_SAMPLES_PER_INSERT
       - DINO_RATE_TOLERANCE
       - DINO_PRIORITIZED
@@ -81,8 +82,9 @@ services:
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
-      - DINO_ALGO=${DINO_ALGO:-dqn}
-      - DINO_LOG_INTERVAL_S=${DINO_LOG_INTERVAL_S:-10}
+      - DINO_PRESET
+      - DINO_ALGO
+      - DINO_LOG_INTERVAL_S
       - DINO_DUELING
       - DINO_N_ACTIONS
       - DINO_BATCH_SIZE
@@ -100,6 +102,8 @@ services:
       - DINO_WEIGHTS_EVERY
       - DINO_PREFETCH
       - DINO_CHECKPOINT_EVERY
+      - DINO_CHECKPOINT_INTERVAL_S
+      - DINO_TOTAL_ENV_STEPS
       - DINO_RESUME=${DINO_RESUME:-auto}
       - DINO_DEVICE
       - DINO_TORCH_THREADS
@@ -120,7 +124,8 @@ services:
       - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
-      - DINO_MAX_STEPS=${DINO_MAX_STEPS:-0}
+      - DINO_PRESET
+      - DINO_MAX_STEPS
       - DINO_N_ACTIONS
       - DINO_FRAME_SKIP
       - DINO_CHUNK_STEPS

@@ -77,7 +77,8 @@ def _settings_fields() -> dict[str, list[str]]:
     from actor.settings import ActorSettings
     from learner.settings import LearnerSettings
     from replay.settings import ReplaySettings
-    return {name: [f.name for f in dataclasses.fields(cls)] for name, cls in
+    # Every field, and the preset every service reads.
+    return {name: [f.name for f in dataclasses.fields(cls)] + ["preset"] for name, cls in
             (("replay", ReplaySettings), ("learner", LearnerSettings), ("actor", ActorSettings))}
 
 
