@@ -14,7 +14,8 @@ import zenoh
 from proto.keys import Keys
 from proto.messages import ActorStatus, Episode, Progress, WireError, Weights, decode, encode
 from proto.network import QNetwork, WeightsMismatch, architecture_id, load_weights
-from proto.transport import Rejections, defended, open_client, reliable_publisher, status_publisher
+from proto.transport import (Rejections, defended, open_client, release_free_memory,
+                             reliable_publisher, status_publisher)
 
 from .chunks import ChunkStream, InsertCredit
 from .env import ChromeDinoEnv
@@ -120,8 +121,12 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
 
     def heartbeat() -> None:
         # Its own thread: the status goes on while the actor waits for the rate limiter.
+        beats = 0
         while not stop.wait(1.0):
             status_pub.put(status())
+            beats += 1
+            if beats % 10 == 0:  # what a rejected payload left in the heap goes back
+                release_free_memory()
 
     beat = threading.Thread(target=heartbeat, name="status", daemon=True)
     beat.start()

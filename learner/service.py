@@ -15,8 +15,8 @@ from proto.runs import resumes
 from proto.messages import (UNKNOWN_ACTION, Batch, PriorityUpdate, Progress, SampleRequest,
                             WireError, decode, encode)
 from proto.network import QNetwork, to_weights
-from proto.transport import (MSGPACK, Rejections, open_client, reliable_publisher,
-                             status_publisher)
+from proto.transport import (MSGPACK, Rejections, open_client, release_free_memory,
+                             reliable_publisher, status_publisher)
 
 from . import checkpoint
 from .metrics import MetricsLog
@@ -157,6 +157,7 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         def log_window() -> None:
             metrics.record(time.time(), counters(loss_sum / loss_n if loss_n else None))
             metrics.episodes(monitor.take_new_episodes())
+            release_free_memory()
 
         next_log = time.monotonic() + settings.log_interval_s
         next_progress = 0.0

@@ -21,7 +21,7 @@ STACK = 4
 """Frames per observation; a transition's s and s' share STACK - 1 of them."""
 
 MAX_CHUNK_STEPS = 1024
-MAX_BATCH = 4096
+MAX_BATCH = 512
 MAX_N_STEP = 16
 MAX_ACTIONS = 3  # 0 noop, 1 jump, 2 duck
 UNKNOWN_ACTION = 255
@@ -202,7 +202,7 @@ def _weights_post_init(self) -> None:
         self.checksum = _tensors_checksum(self.tensors)
 
 
-Weights = build("Weights", "weights", 1, 256 * KB * KB,
+Weights = build("Weights", "weights", 1, 32 * KB * KB,
         "Q-network parameters with a strictly increasing version.", [
     Field("version", Int(), "strictly increasing within a run, never backwards (a resumed "
           "or restarted learner goes on counting)"),
@@ -213,6 +213,9 @@ Weights = build("Weights", "weights", 1, 256 * KB * KB,
           "concatenated in the order of their names sorted by Unicode code point", -1),
 ], {"__post_init__": _weights_post_init,
      "compute_checksum": lambda self: _tensors_checksum(self.tensors)})
+
+MAX_PAYLOAD = max(Batch.MAX_BYTES, Weights.MAX_BYTES, TransitionChunk.MAX_BYTES)
+"""The largest valid payload; the Zenoh links refuse anything larger before it is stored."""
 
 MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Progress,
                                      SampleRequest, Batch, PriorityUpdate, CreditRequest,

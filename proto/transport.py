@@ -1,6 +1,7 @@
 """Zenoh sessions for the dino services: router, clients, QoS and defended handlers."""
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import os
@@ -12,7 +13,7 @@ from typing import Callable
 
 import zenoh
 
-from .messages import WireError, decode
+from .messages import MAX_PAYLOAD, WireError, decode
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 MSGPACK = zenoh.Encoding("application/msgpack")
@@ -27,6 +28,9 @@ def _base_config(mode: str) -> zenoh.Config:
     c.insert_json5("scouting/multicast/enabled", "false")
     # Zenoh's shared-memory pool (16 MB a process) buys nothing over TCP and counts as resident.
     c.insert_json5("transport/shared_memory/enabled", "false")
+    # A message larger than any valid payload is dropped by the link that receives it, before
+    # it costs a router or a service its size in memory.
+    c.insert_json5("transport/link/rx/max_message_size", str(MAX_PAYLOAD + 64 * 1024))
     return c
 
 
@@ -106,6 +110,19 @@ class Rejections:
             return dict(self.counts)
 
 
+def release_free_memory() -> None:
+    """Hand freed heap back to the OS: payloads decoded on Zenoh's threads leave glibc
+    arenas holding tens of MB that would otherwise count as resident forever."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+try:
+    _LIBC = ctypes.CDLL("libc.so.6")
+except OSError:  # not glibc
+    _LIBC = None
+
+
 def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
     """A Zenoh sample callback that decodes ``kind`` and never lets an exception out.
 
@@ -146,4 +163,5 @@ def run_router(settings: RouterSettings, stop: threading.Event) -> None:
             f"cannot listen on {listen} ({exc}); is another router running? pick --listen") from None
     with session:
         log.info("router listening on %s", listen)
-        stop.wait()
+        while not stop.wait(5.0):
+            release_free_memory()

@@ -1,7 +1,6 @@
 """The replay service: stores every actor's transitions and answers batch requests."""
 from __future__ import annotations
 
-import ctypes
 import logging
 import threading
 import time
@@ -14,7 +13,8 @@ from proto.keys import Keys
 from proto.runs import resumes
 from proto.messages import (Credit, CreditRequest, PriorityUpdate, ReplayStats, SampleRequest,
                             TransitionChunk, WireError, decode, encode)
-from proto.transport import MSGPACK, Rejections, defended, open_client, status_publisher
+from proto.transport import (MSGPACK, Rejections, defended, open_client, release_free_memory,
+                             status_publisher)
 
 from .rate_limiter import SampleToInsertRatio
 from .settings import ReplaySettings
@@ -194,19 +194,6 @@ def _queryable(replay: Replay, kind, answer):
     return callback
 
 
-def _release_free_memory() -> None:
-    """Hand freed heap back to the OS: payloads decoded on Zenoh's threads leave glibc
-    arenas holding tens of MB that would otherwise count as resident forever."""
-    if _LIBC is not None:
-        _LIBC.malloc_trim(0)
-
-
-try:
-    _LIBC = ctypes.CDLL("libc.so.6")
-except OSError:  # not glibc
-    _LIBC = None
-
-
 def run(settings: ReplaySettings, stop: threading.Event) -> None:
     keys = Keys(settings.run)
     replay = Replay(settings)
@@ -236,7 +223,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
         next_snapshot = time.monotonic() + settings.snapshot_interval_s
         while not stop.wait(settings.stats_interval_s):
             stats_pub.put(encode(replay.stats()))
-            _release_free_memory()
+            release_free_memory()
             if settings.snapshot_interval_s > 0 and time.monotonic() >= next_snapshot:
                 replay.save(snapshot)
                 next_snapshot = time.monotonic() + settings.snapshot_interval_s
