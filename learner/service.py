@@ -15,8 +15,8 @@ from proto.runs import resumes
 from proto.messages import (UNKNOWN_ACTION, Batch, PriorityUpdate, Progress, SampleRequest,
                             WireError, decode, encode)
 from proto.network import QNetwork, to_weights
-from proto.transport import (MSGPACK, Rejections, open_client, release_free_memory,
-                             reliable_publisher, status_publisher)
+from proto.transport import (MSGPACK, Rejections, newest_publisher, open_client,
+                             release_free_memory, reliable_publisher, status_publisher)
 
 from . import checkpoint
 from .metrics import MetricsLog
@@ -91,7 +91,7 @@ class WeightsBroadcaster:
     def __init__(self, session: zenoh.Session, keys: Keys, version: int) -> None:
         self.version = version
         self._latest: bytes | None = None
-        self._pub = reliable_publisher(session, keys.weights)
+        self._pub = newest_publisher(session, keys.weights)
         self._queryable = session.declare_queryable(keys.weights_latest, self._answer)
 
     def publish(self, net: QNetwork) -> None:

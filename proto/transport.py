@@ -80,6 +80,14 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+def newest_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Each message supersedes the last (weights): reliable, but a receiver that stalls is
+    skipped instead of holding the publisher (and everyone it publishes to) back."""
+    return session.declare_publisher(key, encoding=MSGPACK,
+                                     congestion_control=zenoh.CongestionControl.DROP,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
 def status_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """Periodic status: a lost sample is replaced by the next one, so never block on it."""
     return session.declare_publisher(key, encoding=MSGPACK,

@@ -1,0 +1,51 @@
+"""Ten oversize payloads cost the router and the services no lasting memory."""
+import json
+import signal
+import time
+
+import psutil
+import pytest
+
+from conftest import dino, wait_for
+from proto.keys import Keys
+from proto.transport import open_client
+
+pytestmark = pytest.mark.slow
+
+
+def _rss(procs: dict) -> dict:
+    return {name: p.memory_info().rss for name, p in procs.items()}
+
+
+def test_oversize_payloads_leave_no_lasting_memory(tmp_path, router_endpoint):
+    keys = Keys("big")
+    metrics = tmp_path / "big" / "metrics.jsonl"
+    up = dino("up", "--run", "big", "--router", router_endpoint, "--runs-dir", str(tmp_path),
+              "--capacity", "2000", "--min-size", "300", "--log-interval-s", "2")
+    try:
+        def rows():
+            text = metrics.read_text() if metrics.exists() else ""
+            return [json.loads(x) for x in text.splitlines() if x.strip()]
+        # Warm: the replay full (2,000 transitions), the learner training.
+        assert wait_for(lambda: any(r["replay_size"] >= 2000 and r["updates"] > 200 for r in rows()), 150, 1)
+        time.sleep(10)
+        procs = {name: next(p for p in psutil.Process(up.pid).children()
+                            if f"cli {name}" in " ".join(p.cmdline()))
+                 for name in ("router", "replay", "learner", "actor")}
+        before = _rss(procs)
+        with open_client(router_endpoint) as session:
+            for i in range(10):
+                # Half beyond what any link takes, half beyond what a weights message may be.
+                size = 100 * 2**20 if i % 2 else 40 * 2**20
+                session.put(keys.weights, b"\x00" * size)
+                session.put(keys.transitions("big-x"), b"\x00" * size)
+                time.sleep(0.5)
+        time.sleep(15)  # the services hand freed memory back every few seconds
+        after = _rss(procs)
+        grown = {n: round(after[n] / before[n], 3) for n in procs}
+        print("RSS after / before:", grown, {n: before[n] >> 20 for n in procs})
+        assert all(g <= 1.10 for g in grown.values()), grown
+        assert up.poll() is None, "dino up stopped"
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.communicate(timeout=30)

@@ -1,0 +1,57 @@
+"""SIGSTOP of one process for 30 s holds up no other by more than 2 s."""
+import json
+import signal
+import time
+
+import psutil
+import pytest
+
+from conftest import dino, wait_for
+from proto.keys import Keys
+from proto.messages import ActorStatus, decode
+from proto.transport import open_client
+
+pytestmark = pytest.mark.slow
+
+
+def _service(up, name: str) -> psutil.Process:
+    return next(p for p in psutil.Process(up.pid).children() if name in " ".join(p.cmdline()))
+
+
+def test_a_stopped_actor_holds_up_no_one(tmp_path, router_endpoint):
+    """Actor 0 stopped for 30 s: actor 1 keeps stepping, the learner keeps training."""
+    keys = Keys("stall")
+    metrics = tmp_path / "stall" / "metrics.jsonl"
+    up = dino("up", "--run", "stall", "--router", router_endpoint, "--runs-dir", str(tmp_path),
+              "--actors", "2", "--min-size", "300", "--log-interval-s", "1",
+              "--samples-per-insert", "0")
+    progress: dict[str, list[tuple[float, int]]] = {"actor-0": [], "actor-1": []}
+    try:
+        assert wait_for(lambda: metrics.exists() and any(
+            json.loads(x)["updates"] > 100 for x in metrics.read_text().splitlines()), 150, 1)
+        with open_client(router_endpoint) as session:
+            def on_status(sample):
+                msg = decode(sample.payload.to_bytes(), ActorStatus)
+                progress[msg.actor].append((time.monotonic(), msg.env_steps))
+            session.declare_subscriber(keys.all_actor_status, on_status)
+            time.sleep(3)
+            stopped = _service(up, "--id actor-0")
+            stopped.send_signal(signal.SIGSTOP)
+            t0 = time.monotonic()
+            time.sleep(30)
+            stopped.send_signal(signal.SIGCONT)
+            time.sleep(3)
+        # Actor 1's status arrived every second throughout, its steps growing: its longest
+        # silence or standstill is what the stopped actor cost it.
+        beats = [(t, s) for t, s in progress["actor-1"] if t0 - 2 < t < t0 + 32]
+        gaps = [b[0] - a[0] for a, b in zip(beats, beats[1:])]
+        still = [b[0] - a[0] for a, b in zip(beats, beats[1:]) if b[1] <= a[1]]
+        assert beats and max(gaps) < 3.0, f"actor-1 fell silent: {max(gaps, default=None)}"
+        assert not still, f"actor-1 stood still for {still}"
+        rows = [json.loads(x) for x in metrics.read_text().splitlines()]
+        during = [r for r in rows if not r["partial"] and r["time"] > time.time() - 33]
+        assert during and all(r["updates_per_s"] > 0 for r in during[:-3]), \
+            [r["updates_per_s"] for r in during]
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.communicate(timeout=30)
