@@ -116,7 +116,7 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
 
     def status() -> bytes:
         return encode(ActorStatus(actor_id, chunks.incarnation, env_steps, episodes, policy.version,
-                                  policy.epsilon, sum(policy.rejections.snapshot().values()),
+                                  policy.epsilon, policy.rejections.snapshot(),
                                   credit.waited_s))
 
     def heartbeat() -> None:

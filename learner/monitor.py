@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 import logging
 import threading
 import time
@@ -196,7 +197,8 @@ class Monitor:
                 "score_max": self.score_max,
                 "actors_alive": len(self.alive),
                 "actor_policy_versions": {a: m.policy_version for a, m in self.statuses.items()},
-                "actors_rejected": sum(m.rejected for m in self.statuses.values()),
+                "actors_rejected": dict(sum((Counter(m.rejected) for m in self.statuses.values()),
+                                            Counter())),
                 "actors_waited_s": round(sum(m.waited_s for m in self.statuses.values()), 2),
                 "policy_lag": max(lags) if lags else None,
             }

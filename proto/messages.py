@@ -78,7 +78,7 @@ ActorStatus = build("ActorStatus", "actor_status", 2, SMALL_BYTES,
     Field("episodes", Int(), "episodes since the process started"),
     Field("policy_version", Int(), "weights version in use"),
     Field("epsilon", EPSILON, "the epsilon it acts with"),
-    Field("rejected", Int(), "payloads the actor refused", 0),
+    Field("rejected", Counts(), "payloads the actor refused, per reason", {}),
     Field("waited_s", Float(0.0), "seconds held by the rate limiter", 0.0),
 ])
 

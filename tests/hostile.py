@@ -42,7 +42,7 @@ def _example(kind):
     return {
         m.TransitionChunk: m.TransitionChunk("a0", 1, 5, 2, np.ones((n, 80, 80), np.uint8), z8, z8, z32, z8, z32),
         m.Episode: m.Episode("a0", 120, 300, False),
-        m.ActorStatus: m.ActorStatus("a0", 1, 1000, 4, 2, 0.1, 0, 0.5),
+        m.ActorStatus: m.ActorStatus("a0", 1, 1000, 4, 2, 0.1, {"wrong_arch": 1}, 0.5),
         m.Progress: m.Progress(1000, 0.05, 3),
         m.SampleRequest: m.SampleRequest(16, 3),
         m.Batch: m.Batch(np.ones((n, m.STACK + 2, 80, 80), np.uint8), z8, np.zeros((n, 2), np.float32),

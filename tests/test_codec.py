@@ -49,7 +49,8 @@ def weights(draw):
 MESSAGES = {
     m.TransitionChunk: chunks(),
     m.Episode: st.builds(m.Episode, ids, u32, u32, st.booleans(), nonneg, st.sampled_from(["", "CACTUS_SMALL", "PTERODACTYL_75"])),
-    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, unit, u32, nonneg),
+    m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, unit,
+                             st.dictionaries(ids, u32, max_size=3), nonneg),
     m.Progress: st.builds(m.Progress, u32, unit, u32),
     m.SampleRequest: st.builds(m.SampleRequest, st.integers(1, m.MAX_BATCH), st.integers(1, m.MAX_N_STEP)),
     m.Batch: batches(),

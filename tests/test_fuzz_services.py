@@ -80,7 +80,7 @@ def test_live_services_survive_and_count_hostile_payloads(tmp_path, router_endpo
                 row = _last_row(metrics)
                 ok = (sum(row["replay_rejected"].values()) == sent["replay"]
                       and sum(row["rejected"].values()) == sent["learner"]
-                      and row["actors_rejected"] == sent["actor"]
+                      and sum(row["actors_rejected"].values()) == sent["actor"]
                       and row["env_steps"] > before)
                 return row if ok else None
 

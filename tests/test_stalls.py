@@ -55,3 +55,28 @@ def test_a_stopped_actor_holds_up_no_one(tmp_path, router_endpoint):
     finally:
         up.send_signal(signal.SIGTERM)
         up.communicate(timeout=30)
+
+
+def test_a_stopped_replay_holds_everyone_then_they_carry_on(tmp_path, router_endpoint):
+    metrics = tmp_path / "stall2" / "metrics.jsonl"
+    up = dino("up", "--run", "stall2", "--router", router_endpoint, "--runs-dir", str(tmp_path),
+              "--min-size", "300", "--log-interval-s", "1")
+
+    def rows():
+        return [json.loads(x) for x in metrics.read_text().splitlines()] if metrics.exists() else []
+    try:
+        assert wait_for(lambda: any(r["updates"] > 100 for r in rows()), 150, 1)
+        replay = _service(up, "cli replay")
+        replay.send_signal(signal.SIGSTOP)
+        time.sleep(30)
+        held = rows()[-1]
+        replay.send_signal(signal.SIGCONT)
+        resumed_at = time.monotonic()
+        assert wait_for(lambda: [r for r in rows() if r["updates"] > held["updates"] + 20
+                                 and r["transitions"] > held["transitions"] + 200], 30, 0.5), \
+            "training did not carry on after the replay came back"
+        print(f"carried on {time.monotonic() - resumed_at:.1f} s after SIGCONT")
+        assert up.poll() is None
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.communicate(timeout=30)
