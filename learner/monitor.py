@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import dataclasses
-from collections import Counter
 import logging
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 
 import zenoh
 
