@@ -1,103 +1,150 @@
-"""10,000 hostile payloads to each live service: none crashes, every one is counted."""
+"""10,000 hostile payloads on every key of a training `dino up`, built here as raw msgpack from
+proto/README.md alone (none of the code's encoders or decoders): every service stays up,
+counts each payload under the reason the contract gives, and training goes on."""
 import json
+import math
 import signal
-import time
+import struct
+import zlib
+from collections import Counter
 
+import msgpack
+import pytest
 import zenoh
 
 from conftest import dino, wait_for
-from hostile import hostile_payloads, sample_payload
-from proto import messages as m
 from proto.keys import Keys
 from proto.transport import open_client
 
-PER_SERVICE = 10_000
+pytestmark = pytest.mark.slow
+
+PER_KEY = 10_000
+ME = "fuzz-x"  # the actor id in the keys the payloads go to
 
 
-def _rejected_by_decoder(kind, count: int, seed: int) -> list[bytes]:
-    """Hostile payloads that the decoder itself refuses (a random mutation can stay valid)."""
-    out = []
-    for payload in hostile_payloads(sample_payload(kind), kind, count, seed):
-        try:
-            m.decode(payload, kind)
-        except m.WireError:
-            out.append(payload)
-    return out
+def _bin(fmt: str, values) -> bytes:
+    return struct.pack(f"<{len(values)}{fmt}", *values)
 
 
-def _last_row(path):
-    lines = path.read_text().splitlines() if path.exists() else []
-    return json.loads(lines[-1]) if lines else None
+def _valid() -> dict[str, dict]:
+    """One valid message of each type, as the README describes it."""
+    n = 2
+    tensor = _bin("f", [0.0] * 6)
+    return {
+        "chunk": {"t": "chunk", "v": 2, "actor": ME, "incarnation": 1, "seq": 0,
+                  "policy_version": 1, "n": n, "frames": bytes(n * 6400), "first": bytes([1, 0]),
+                  "actions": bytes([0, 1]), "rewards": _bin("f", [0, 0.1]),
+                  "terminals": bytes([0, 0]), "epsilons": _bin("f", [0.1, 0.1])},
+        "priorities": {"t": "priorities", "v": 1, "n": n, "ids": _bin("q", [10**12, 10**12 + 1]),
+                       "priorities": _bin("f", [1.0, 2.0])},
+        "sample_request": {"t": "sample_request", "v": 1, "batch": 4, "n_step": 1},
+        "credit_request": {"t": "credit_request", "v": 1, "actor": ME, "steps": 32},
+        "episode": {"t": "episode", "v": 2, "actor": ME, "score": 5, "length": 10,
+                    "truncated": False, "speed": 6.0, "obstacle": "CACTUS_SMALL"},
+        "actor_status": {"t": "actor_status", "v": 2, "actor": ME, "incarnation": 1,
+                         "env_steps": 10, "episodes": 1, "policy_version": 1, "epsilon": 0.1,
+                         "rejected": {}, "waited_s": 0.0},
+        "replay_stats": {"t": "replay_stats", "v": 2, "size": 1, "capacity": 10, "inserted": 1,
+                         "sampled": 0, "rejected": {}, "actors": {}, "rate_limited": {},
+                         "priorities_updated": 0, "streams": {}},
+        "weights": {"t": "weights", "v": 1, "version": 10**9, "arch": "tiny",
+                    "tensors": {"w": ["<f4", [2, 3], tensor]}, "checksum": zlib.crc32(tensor)},
+        "progress": {"t": "progress", "v": 1, "env_steps": 10, "epsilon": 0.1, "weights_version": 1},
+    }
 
 
-def test_live_services_survive_and_count_hostile_payloads(tmp_path, router_endpoint):
-    run = "fuzz"
-    keys = Keys(run)
-    common = ["--router", router_endpoint, "--run", run]
-    metrics = tmp_path / run / "metrics.jsonl"
-    procs = [dino("router", "--listen", router_endpoint),
-             dino("replay", *common, "--min-size", "200", "--runs-dir", str(tmp_path),
-                  "--snapshot-interval-s", "0"),
-             dino("learner", *common, "--runs-dir", str(tmp_path), "--log-interval-s", "1"),
-             dino("actor", *common, "--id", "fuzz-0")]
+# A field of each type set out of its domain (a bad_field_value), and an array field to cut.
+OUT_OF_DOMAIN = {"chunk": ("actions", bytes([0, 7])), "priorities": ("priorities", _bin("f", [1, math.nan])),
+                 "sample_request": ("batch", 0), "credit_request": ("steps", 0),
+                 "episode": ("score", -1), "actor_status": ("epsilon", 2.0),
+                 "replay_stats": ("size", -1), "weights": ("version", -1),
+                 "progress": ("epsilon", -1.0)}
+ARRAY = {"chunk": "frames", "priorities": "ids"}
+LIMIT = {"chunk": 1024 * 6416 + 4096, "priorities": 512 * 12 + 1024, "replay_stats": 256 * 1024,
+         "weights": 32 * 2**20}  # the others: 1 KB
+
+
+def hostile(kind: str, count: int):
+    """(payload, the reason a receiver must count it under), ``count`` of them."""
+    valid = _valid()[kind]
+    field = next(k for k in valid if k not in ("t", "v"))
+    cases = [
+        (b"\xc1" + bytes(range(20)), "not_msgpack"),
+        (msgpack.packb([1, 2, 3]), "not_a_map"),
+        (msgpack.packb({**valid, "t": "nope"}), "wrong_type"),
+        (msgpack.packb({**valid, "v": True}), "wrong_version"),
+        (msgpack.packb({**valid, "v": float(valid["v"])}), "wrong_version"),
+        (msgpack.packb({k: v for k, v in valid.items() if k != field}), "bad_field_type"),
+        (msgpack.packb({**valid, field: [None]}), "bad_field_type"),
+        (msgpack.packb({**valid, OUT_OF_DOMAIN[kind][0]: OUT_OF_DOMAIN[kind][1]}), "bad_field_value"),
+    ]
+    if kind in ARRAY:
+        cases.append((msgpack.packb({**valid, ARRAY[kind]: valid[ARRAY[kind]][:-1]}), "bad_shape"))
+    if "actor" in valid and kind != "credit_request":
+        cases.append((msgpack.packb({**valid, "actor": "someone-else"}), "wrong_actor"))
+    if kind == "weights":
+        cases.append((msgpack.packb({**valid, "checksum": valid["checksum"] ^ 1}), "bad_checksum"))
+        cases.append((msgpack.packb(valid), "wrong_arch"))  # "tiny" is no network of the actor's
+    for i in range(count):
+        if i % 1000 == 999:  # a few over the type's size limit (still under the links')
+            yield b"\x00" * (LIMIT.get(kind, 1024) + 1), "too_large"
+        else:
+            yield cases[i % len(cases)]
+
+
+def test_hostile_payloads_on_every_key_while_training(tmp_path, router_endpoint):
+    keys = Keys("fuzz")
+    metrics = tmp_path / "fuzz" / "metrics.jsonl"
+    up = dino("up", "--run", "fuzz", "--router", router_endpoint, "--runs-dir", str(tmp_path),
+              "--min-size", "300", "--log-interval-s", "1", "--snapshot-interval-s", "0")
+
+    def last():
+        lines = metrics.read_text().splitlines() if metrics.exists() else []
+        return json.loads(lines[-1]) if lines else None
+
+    plan = [("replay", "put", keys.transitions(ME), "chunk"),
+            ("replay", "put", keys.priorities, "priorities"),
+            ("replay", "get", keys.sample, "sample_request"),
+            ("replay", "get", keys.credit, "credit_request"),
+            ("learner", "put", keys.episodes(ME), "episode"),
+            ("learner", "put", keys.actor_status(ME), "actor_status"),
+            ("learner", "put", keys.replay_stats, "replay_stats"),
+            ("actor", "put", keys.weights, "weights"),
+            ("actor", "put", keys.progress, "progress")]
+    expected = {"replay": Counter(), "learner": Counter(), "actor": Counter()}
     try:
-        assert wait_for(lambda: (_last_row(metrics) or {}).get("env_steps", 0) > 0, 90)
-        # Each service's share, split over the keys and queryables it serves.
-        plan = {
-            "replay": [("put", keys.transitions("fuzz-x"), m.TransitionChunk, 4000),
-                       ("put", keys.priorities, m.PriorityUpdate, 2000),
-                       ("get", keys.sample, m.SampleRequest, 2000),
-                       ("get", keys.credit, m.CreditRequest, 2000)],
-            "learner": [("put", keys.episodes("fuzz-x"), m.Episode, 4000),
-                        ("put", keys.actor_status("fuzz-x"), m.ActorStatus, 4000),
-                        ("put", keys.replay_stats, m.ReplayStats, 2000)],
-            "actor": [("put", keys.weights, m.Weights, 5000),
-                      ("put", keys.progress, m.Progress, 5000)],
-        }
-        sent = dict.fromkeys(plan, 0)
+        assert wait_for(lambda: (last() or {}).get("updates", 0) > 50, 150, 1), "no training"
         with open_client(router_endpoint) as session:
-            for service, targets in plan.items():
-                assert sum(t[3] for t in targets) == PER_SERVICE
-                for i, (how, key, kind, count) in enumerate(targets):
-                    payloads = _rejected_by_decoder(kind, count, seed=i)
-                    sent[service] += len(payloads)
+            for service, how, key, kind in plan:
+                if how == "put":
+                    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                    reliability=zenoh.Reliability.RELIABLE)
+                for payload, reason in hostile(kind, PER_KEY):
+                    expected[service][reason] += 1
                     if how == "put":
-                        pub = session.declare_publisher(
-                            key, congestion_control=zenoh.CongestionControl.BLOCK,
-                            reliability=zenoh.Reliability.RELIABLE)
-                        for p in payloads:
-                            pub.put(p)
-                        pub.undeclare()
+                        pub.put(payload)
                     else:
-                        for p in payloads:
-                            replies = list(session.get(key, payload=p, timeout=5))
-                            assert replies and all(r.err is not None for r in replies)
-            # Counted while the session is open: closing it would drop what its
-            # transmission queue still holds (BLOCK only waits for room in that queue).
-            before = _last_row(metrics)["env_steps"]
+                        replies = list(session.get(key, payload=payload, timeout=5))
+                        assert replies and all(r.err is not None for r in replies), reason
+                if how == "put":
+                    pub.undeclare()
+            before = last()
 
             def counted():
-                row = _last_row(metrics)
-                ok = (sum(row["replay_rejected"].values()) == sent["replay"]
-                      and sum(row["rejected"].values()) == sent["learner"]
-                      and sum(row["actors_rejected"].values()) == sent["actor"]
-                      and row["env_steps"] > before)
-                return row if ok else None
+                row = last()
+                got = {"replay": Counter(row["replay_rejected"]), "learner": Counter(row["rejected"]),
+                       "actor": Counter(row["actors_rejected"])}
+                return row if got == expected and row["env_steps"] > before["env_steps"] else None
 
+            # Counted while the session is open: closing it would drop what it still holds.
             row = wait_for(counted, 60)
-            last = _last_row(metrics)
-            assert row, (sent, {k: last[k] for k in ("replay_rejected", "rejected", "actors_rejected",
-                                                     "env_steps", "actors_alive")}, before)
-        assert all(p.poll() is None for p in procs), "a service died"
-        assert row["actors_alive"] == 1 and row["replay_size"] > 0
-        assert sent["replay"] > 0.9 * PER_SERVICE and sent["learner"] > 0.9 * PER_SERVICE
+            final = last()
+        assert row, {"expected": expected, "replay": final["replay_rejected"],
+                     "learner": final["rejected"], "actor": final["actors_rejected"]}
+        assert up.poll() is None, "dino up stopped"
+        assert row["actors_alive"] == 1 and row["updates"] > before["updates"]
+        assert all(math.isfinite(row[k]) for k in ("loss", "q_values", "env_steps_per_s", "updates_per_s"))
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.communicate(timeout=20)
-            except Exception:
-                p.kill()
-                p.communicate()
+        up.send_signal(signal.SIGTERM)
+        out, _ = up.communicate(timeout=30)
+    assert "Traceback" not in out, out[-3000:]
