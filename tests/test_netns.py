@@ -1,6 +1,7 @@
 """Two hosts without containers: router, replay and learner in one network namespace, two
 actors in another, joined by a veth pair. Transitions must cross the link to the replay and
-trained weights must cross it back to both actors."""
+trained weights must cross it back to both actors; with the link down for 10 s, the run
+resumes by itself."""
 import json
 import os
 import shutil
@@ -161,6 +162,24 @@ def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp
                           f"{stats.read_text() if stats.exists() else None}; learner log:\n"
                           f"{procs.log('learner')[-2000:]}")
             per_actor = json.loads(stats.read_text())["actors"]
+
+            # The link between the hosts down for 10 s: the run resumes by itself.
+            _ip("-n", hosts.b, "link", "set", hosts.vb, "down")
+            time.sleep(10)
+            _ip("-n", hosts.b, "link", "set", hosts.vb, "up")
+            restored = time.monotonic()
+            before = {a: per_actor[a]["chunks"] for a in per_actor}
+
+            def resumed():
+                now = json.loads(stats.read_text())["actors"]
+                rows = _rows(metrics)
+                return (all(now.get(a, {}).get("chunks", 0) > before[a] + 2 for a in before)
+                        and rows and rows[-1]["actors_alive"] == 2)
+
+            assert wait_for(resumed, timeout_s=60, every_s=0.5), (
+                f"not resumed 60 s after the link came back: {stats.read_text()}; "
+                f"{_rows(metrics)[-1:]}")
+            print(f"resumed {time.monotonic() - restored:.1f} s after the link came back")
         finally:
             procs.stop()
     assert not procs.left_behind(), f"processes left behind: {procs.left_behind()}"
