@@ -8,7 +8,7 @@ from actor.chunks import InsertCredit
 from bench.common import random_chunks
 from conftest import dino, wait_for
 from proto.keys import Keys
-from proto.messages import CreditRequest, SampleRequest
+from proto.messages import CreditRequest, SampleRequest, encode
 from proto.transport import open_client
 from replay.service import Replay, ReplaySettings, _queryable
 
@@ -45,12 +45,18 @@ def test_the_answer_asked_ahead_is_used_and_a_refusal_holds_the_chunk(sessions):
     credit = InsertCredit(actor_side, keys, "a-0")
     stop = threading.Event()
 
+    # One plain round trip to the replay, the yardstick of the waits below.
+    started = time.monotonic()
+    list(actor_side.get(keys.credit, payload=encode(CreditRequest("a-0", 1)), timeout=5))
+    round_trip = time.monotonic() - started
+    asked.clear()
+
     credit.ask(32)
     assert wait_for(lambda: asked, 5, 0.01), "the question goes out at once"
-    time.sleep(0.2)  # the actor plays its chunk meanwhile
+    time.sleep(max(0.2, 5 * round_trip))  # the actor plays its chunk meanwhile
     credit.wait(20, stop)
     assert asked == [CreditRequest("a-0", 32)], "the early answer serves: no second round trip"
-    assert credit.waited_s < 0.1
+    assert credit.waited_s < round_trip, "the answer was already there: no wait for it"
 
     chunks = random_chunks("a-0", 100, steps=10)
     while replay.credit(CreditRequest("a-0", 32)).granted:

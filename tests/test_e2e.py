@@ -1,9 +1,11 @@
-"""The whole loop, for real: Chromium actor -> Zenoh -> replay -> learner -> weights -> actor."""
+"""The whole loop, for real: Chromium actor -> Zenoh -> replay -> learner -> weights -> actor.
+(Whether it learns is tests/test_learning.py's, against an untrained network.)"""
 import json
 import re
 import signal
 import time
 
+from cli.up import STOP_GRACE_S
 from conftest import browser_descendants, dino, still_running, wait_for
 
 
@@ -13,7 +15,7 @@ def _rows(path):
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
+def test_whole_loop_trains_delivers_weights_and_stops_cleanly(tmp_path, router_endpoint):
     metrics = tmp_path / "e2e" / "metrics.jsonl"
     up = dino("up", "--actors", "1", "--run", "e2e", "--router", router_endpoint,
               "--runs-dir", str(tmp_path), "--log-interval-s", "3", "--min-size", "300")
@@ -29,7 +31,8 @@ def test_whole_loop_learns_and_stops_cleanly(tmp_path, router_endpoint):
         stopped_at = time.monotonic()
         up.send_signal(signal.SIGTERM)
         out, _ = up.communicate(timeout=30)
-        assert time.monotonic() - stopped_at < 10, "dino up took too long to stop"
+        # What dino up promises: SIGTERM, then SIGKILL of what is left after its grace.
+        assert time.monotonic() - stopped_at < STOP_GRACE_S + 2, "dino up took too long to stop"
     finally:
         if up.poll() is None:
             up.kill()

@@ -84,6 +84,19 @@ def test_info_and_truncation_cap(env):
         env.max_steps = None
 
 
+def test_a_real_crash_ends_the_episode_with_minus_one(env):
+    """Doing nothing runs into the first cactus: reward -1, terminated, and what it hit."""
+    env.reset(seed=3)
+    for _ in range(2000):
+        obs, reward, terminated, truncated, info = env.step(0)
+        if terminated:
+            break
+        assert reward == pytest.approx(0.1) and not truncated
+    assert terminated and not truncated and reward == -1.0
+    assert info["crashed_into"].startswith(("CACTUS", "PTERODACTYL"))
+    assert info["steps"] > 10
+
+
 def test_actions_jump_duck_and_speed_drop(env):
     env.reset(seed=2)
     _, _, _, _, info = env.step(2)
@@ -160,8 +173,10 @@ def test_realtime_clock_runs_at_the_games_own_pace():
             if terminated:
                 break
         elapsed = time.monotonic() - start
-        fps = info["frame"] / elapsed
-        assert 5 < fps < 70, f"{fps:.0f} game frames/s in real time"  # 60, not virtual
+        # Game frames per frame of a 60 Hz wall clock: never ahead of real time (a virtual
+        # clock would be), and not stalled even when the machine is loaded.
+        pace = info["frame"] / (elapsed * 60)
+        assert 0.08 < pace < 1.15, f"the game ran at {pace:.2f} x real time"
         assert steps > info["frame"] / 10, "the agent polls faster than every 10 frames"
         assert info["speed"] > 6
     finally:
