@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from proto.keys import Keys
-from proto.messages import TransitionChunk, encode
+from proto.messages import CreditRequest, TransitionChunk, encode
 from proto.transport import open_client, reliable_publisher
 
 
@@ -24,10 +24,23 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def _settings_variables() -> set[str]:
+    """DINO_<FIELD> of every field of every service, and DINO_PRESET."""
+    import dataclasses
+
+    from cli.services import SERVICES
+    return {"DINO_PRESET", *(f"DINO_{f.name.upper()}" for s in SERVICES.values()
+                             for f in dataclasses.fields(s.settings))}
+
+
 def spawn(*args: str, quiet: bool = True) -> subprocess.Popen:
+    """``dino ARGS`` as a process of its own; the caller's DINO_* settings do not reach it,
+    so a benchmark measures what its flags say (where the browser is, and the like, do)."""
     out = subprocess.DEVNULL if quiet else None
+    settings = _settings_variables()
+    env = {k: v for k, v in os.environ.items() if k not in settings}
     return subprocess.Popen([sys.executable, "-m", "cli", *args], stdout=out, stderr=out,
-                            start_new_session=True)
+                            start_new_session=True, env=env)
 
 
 def stop(*procs: subprocess.Popen) -> None:
@@ -62,7 +75,9 @@ def fill_replay(router: str, run: str, transitions: int, actor: str = "bench-0")
             time.sleep(0.05)  # the first puts before a subscriber matches are lost
         for chunk in random_chunks(actor, transitions // 32 + 1):
             pub.put(encode(chunk))
-        time.sleep(0.5)
+        # A round trip to the replay after the last put: once it is answered, the replay
+        # has them all (closing the session earlier drops what its queue still holds).
+        list(session.get(Keys(run).credit, payload=encode(CreditRequest(actor, 1)), timeout=10))
 
 
 def median(values: list[float]) -> float:

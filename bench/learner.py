@@ -1,7 +1,9 @@
 """``dino bench learner``: the learner service fed by the replay over Zenoh, against a plain
 in-process loop on the same network, batch and machine, measured in the same run.
 
-Plain loop: sample a batch from a FrameRing in this process and take a gradient step.
+Plain loop: sample a batch from a replay Table in this process and take a gradient step.
+Both sides train the same LearnerSettings (the learner's defaults but for the flags here),
+on the same device; the caller's DINO_* variables reach neither.
 Service: ``dino learner`` pulling prefetched batches from ``dino replay`` through a Zenoh
 router; its updates/s come from its own metrics.jsonl (counters over a stated window).
 Rounds alternate plain and service; medians are reported. On a shared machine the wall
@@ -11,6 +13,7 @@ service: router + replay + learner together), which the neighbours' load does no
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -20,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from learner.settings import LearnerSettings
+from cli.settings import to_flags
+from learner.settings import LearnerSettings, resolve_device
 from learner.trainer import Trainer
-from replay.storage import FrameRing
+from replay.table import Table
 
 from .common import emit, fill_replay, free_endpoint, median, random_chunks, spawn, stop
 
@@ -34,24 +38,25 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def plain_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> tuple[float, float]:
+def plain_updates_per_s(seconds: float, transitions: int, settings: LearnerSettings) -> tuple[float, float]:
     """(updates per wall second, updates per CPU second) of the in-process loop."""
-    torch.set_num_threads(threads)
-    ring = FrameRing(transitions + 1000)
+    torch.set_num_threads(settings.torch_threads)
+    table = Table(transitions + 1000)
     for c in random_chunks("plain", transitions // 32 + 1):
-        ring.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
-    trainer = Trainer(LearnerSettings(batch_size=batch, device="cpu", torch_threads=threads))
+        table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    trainer = Trainer(settings)
     rng = np.random.default_rng(0)
+    batch, n_step = settings.batch_size, settings.n_step
     for _ in range(5):
-        trainer.step(ring.sample(batch, rng))  # warm-up
+        trainer.step(table.sample(batch, rng, n_step))  # warm-up
     start, cpu, n = time.perf_counter(), time.process_time(), 0
     while time.perf_counter() - start < seconds:
-        trainer.step(ring.sample(batch, rng))
+        trainer.step(table.sample(batch, rng, n_step))
         n += 1
     return n / (time.perf_counter() - start), n / (time.process_time() - cpu)
 
 
-def service_updates_per_s(seconds: float, transitions: int, batch: int, threads: int) -> tuple[float, float]:
+def service_updates_per_s(seconds: float, transitions: int, settings: LearnerSettings) -> tuple[float, float]:
     """(updates per wall second, updates per CPU second of router + replay + learner)."""
     router = free_endpoint()
     run = f"bench-learner-{int(time.time())}"
@@ -63,9 +68,10 @@ def service_updates_per_s(seconds: float, transitions: int, batch: int, threads:
                        "--samples-per-insert", "0", "--snapshot-interval-s", "0")]
         try:
             fill_replay(router, run, transitions)
-            procs.append(spawn("learner", *common, "--runs-dir", runs, "--batch-size", str(batch),
-                               "--torch-threads", str(threads), "--log-interval-s", str(seconds / 3),
-                               "--checkpoint-every", "1000000000"))
+            service = dataclasses.replace(settings, router=router, run=run, runs_dir=runs,
+                                          log_interval_s=seconds / 3, checkpoint_every=10**9,
+                                          checkpoint_interval_s=0)
+            procs.append(spawn("learner", *to_flags(service)))
             metrics = Path(runs) / run / "metrics.jsonl"
             deadline = time.monotonic() + seconds * 3 + 60
             seen: list[tuple[int, float]] = []  # (updates, CPU seconds of the three services) per row
@@ -91,20 +97,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--transitions", type=int, default=5000, help="transitions in the replay")
     parser.add_argument("--batch", type=int, default=16, help="batch size (the paper: 16)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in both loops")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                        help="where both loops train (auto: a GPU where present)")
     a = parser.parse_args(argv)
+    settings = LearnerSettings(batch_size=a.batch, torch_threads=a.threads,
+                               device=resolve_device(a.device))
     plain, service, plain_cpu, service_cpu = [], [], [], []
     for i in range(a.rounds):
-        wall, cpu = plain_updates_per_s(a.seconds, a.transitions, a.batch, a.threads)
+        wall, cpu = plain_updates_per_s(a.seconds, a.transitions, settings)
         plain.append(wall)
         plain_cpu.append(cpu)
-        wall, cpu = service_updates_per_s(a.seconds, a.transitions, a.batch, a.threads)
+        wall, cpu = service_updates_per_s(a.seconds, a.transitions, settings)
         service.append(wall)
         service_cpu.append(cpu)
         print(f"round {i + 1}: plain {plain[-1]:.1f} updates/s ({plain_cpu[-1]:.1f} per CPU s), "
               f"service {service[-1]:.1f} updates/s ({service_cpu[-1]:.1f} per CPU s)", flush=True)
     ratios = [s / p for s, p in zip(service, plain) if p > 0]
     cpu_ratios = [s / p for s, p in zip(service_cpu, plain_cpu) if p > 0]
-    emit({"bench": "learner", "batch": a.batch, "threads": a.threads,
+    emit({"bench": "learner", "batch": a.batch, "threads": a.threads, "device": settings.device,
           "plain_updates_per_s": median(plain), "service_updates_per_s": median(service),
           "service_samples_per_s": round(median(service) * a.batch, 1),
           "ratio_median": round(float(np.median(ratios)), 3) if ratios else None,
