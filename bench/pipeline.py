@@ -1,20 +1,26 @@
-"""``dino bench pipeline``: aggregate env steps/s of N actors in the whole distributed system,
-against the same N actors stepping alone, without publishing, measured in the same run.
+"""``dino bench pipeline``: env steps/s of N actors and the learner's updates/s in the whole
+distributed system, against the same work done in one place, measured in the same run.
 
 solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
            (actor.env) stepped by the actor's EpsilonGreedy chooser (actor.service; epsilon
            0.1 as an actor starts); steps/s summed over the N.
+baseline   the same N loops beside a plain in-process learner loop (random batches from a
+           local replay table, the learner's default network, batch and threads) training
+           flat out: the same work as the distributed system, in one place.
 processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0), `dino
            learner` (training) and N `dino actor` processes on this machine; env steps/s
            from the learner's metrics.jsonl over spans of --seconds, after a warm-up that
            lasts until the learner trains ("distributed" in the JSON line).
 no_training  the same, but the replay never serves a batch, so the learner takes no
            gradient step: what publishing, routing and inserting cost the actors alone.
+shipped    the same with the replay's default rate limiter (1 sample per insert), as
+           `dino up` runs: env steps/s, updates/s and the samples per insert achieved.
 compose    the same stack through docker compose (--scale actor=N), with --compose; the
            images must build (docker/local-context.sh --wheel where no PyTorch index is
            reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
 
-Each figure is the median of --rounds spans; ``keeps`` is distributed / solo. The final
+Each figure is the median of --rounds spans. The target is ``keeps_of_baseline``:
+distributed (processes) over baseline, env steps/s and updates/s both >= 0.9. The final
 line is JSON.
 """
 from __future__ import annotations
@@ -67,20 +73,53 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
         env.close()
 
 
-def solo(n: int, rounds: int, seconds: float) -> list[float]:
-    """Summed steps/s of ``n`` actor loops running at once, one value per round."""
+def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
+    """The plain learner loop (bench learner's), training flat out beside the solo actors."""
+    import numpy as np
+
+    from learner.settings import LearnerSettings
+    from learner.trainer import Trainer
+    from replay.table import Table
+
+    from .common import random_chunks
+
+    settings = LearnerSettings(device="cpu")
+    table = Table(6000)
+    for c in random_chunks("plain", 6000 // 32):
+        table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    import torch
+    torch.set_num_threads(settings.torch_threads)
+    trainer, rng = Trainer(settings), np.random.default_rng(0)
+    for r in range(rounds):
+        barrier.wait(timeout=300)
+        n, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            trainer.step(table.sample(settings.batch_size, rng, settings.n_step))
+            n += 1
+        results.put((r, -n / (time.perf_counter() - start)))  # negative: updates, not steps
+
+
+def solo(n: int, rounds: int, seconds: float, learner: bool = False) -> tuple[list[float], list[float]]:
+    """Summed steps/s of ``n`` actor loops running at once, one value per round; with
+    ``learner``, beside a plain learner loop training flat out, and its updates/s."""
     ctx = mp.get_context("spawn")
-    results, barrier = ctx.Queue(), ctx.Barrier(n)
+    results, barrier = ctx.Queue(), ctx.Barrier(n + learner)
     procs = [ctx.Process(target=_solo_worker, args=(1 + i, rounds, seconds, barrier, results),
                          daemon=True) for i in range(n)]
+    if learner:
+        procs.append(ctx.Process(target=_learner_worker, args=(rounds, seconds, barrier, results),
+                                 daemon=True))
     for p in procs:
         p.start()
     try:
-        per_round = [0.0] * rounds
-        for _ in range(n * rounds):
+        per_round, updates = [0.0] * rounds, [0.0] * rounds
+        for _ in range(len(procs) * rounds):
             r, rate = results.get(timeout=300 + 2 * seconds)
-            per_round[r] += rate
-        return per_round
+            if rate < 0:
+                updates[r] = -rate
+            else:
+                per_round[r] += rate
+        return per_round, updates
     finally:
         for p in procs:
             p.join(timeout=30)
@@ -116,7 +155,7 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {_rows(read)[-2:]}")
         else:
             time.sleep(0.5)
-    rates, updates = [], []
+    rates, updates, ratios = [], [], []
     while len(rates) < rounds:
         time.sleep(0.5)
         if not alive():
@@ -127,20 +166,26 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             span = end["time"] - start["time"]
             rates.append((end["env_steps"] - start["env_steps"]) / span)
             updates.append((end.get("updates", 0) - start.get("updates", 0)) / span)
+            inserted = end.get("transitions", 0) - start.get("transitions", 0)
+            sampled = end.get("replay_sampled", 0) - start.get("replay_sampled", 0)
+            ratios.append(sampled / inserted if inserted > 0 else 0.0)
             start = end
-    return rates, updates
+    return rates, updates, ratios
 
 
 def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-              training: bool = True) -> tuple[list[float], list[float]]:
-    """``training=False``: the replay never holds enough to serve a batch (its min size is
-    out of reach), so the learner takes no gradient step: the pipeline's cost alone."""
+              training: bool = True, shipped: bool = False) -> tuple[list[float], list[float], list[float]]:
+    """Env steps/s, updates/s and samples per insert of spans. ``training=False``: the
+    replay never holds enough to serve a batch (its min size is out of reach), so the
+    learner takes no gradient step: the pipeline's cost alone. ``shipped``: the replay's
+    default rate limiter, as `dino up` runs it (else off, the learner free-running)."""
     router, run = free_endpoint(), f"bench-pipeline-{n}"
     with tempfile.TemporaryDirectory(prefix="dino-bench-") as runs:
         common = ["--router", router, "--run", run]
         idle = [] if training else ["--min-size", str(NEVER)]
+        limiter = [] if shipped else ["--samples-per-insert", "0"]
         procs = [spawn("router", "--listen", router),
-                 spawn("replay", *common, "--runs-dir", runs, "--samples-per-insert", "0",
+                 spawn("replay", *common, "--runs-dir", runs, *limiter,
                        "--snapshot-interval-s", "0", *idle),
                  spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", "1")]
         procs += [spawn("actor", *common, "--id", f"bench-{i}") for i in range(n)]
@@ -224,7 +269,7 @@ class Compose:
 
 
 def compose_stack(c: Compose, n: int, rounds: int, seconds: float,
-                  warmup_timeout_s: float) -> tuple[list[float], list[float]]:
+                  warmup_timeout_s: float) -> tuple[list[float], list[float], list[float]]:
     c("up", "-d", "--no-build", "--scale", f"actor={n}")
     try:
         path = f"/data/runs/{c.env['DINO_RUN']}/metrics.jsonl"
@@ -253,37 +298,48 @@ def main(argv: list[str] | None = None) -> int:
         compose = Compose()
         print("bench pipeline: building the images (cached after the first time)", file=sys.stderr)
         compose.build()
-    figures: dict[str, dict] = {"solo": {}, "processes": {}, "no_training": {}, "compose": {}}
-    updates: dict[str, dict] = {"processes": {}, "compose": {}}
+    kinds = ("solo", "baseline", "processes", "no_training", "shipped", "compose")
+    steps: dict[str, dict] = {k: {} for k in kinds}
+    updates: dict[str, dict] = {k: {} for k in kinds}
+    ratio: dict[str, dict] = {k: {} for k in kinds}
     try:
         for n in counts:
-            runs = {"solo": (solo(n, args.rounds, args.seconds), []),
-                    "processes": processes(n, args.rounds, args.seconds, args.warmup_timeout_s),
-                    "no_training": processes(n, args.rounds, args.seconds,
-                                             args.warmup_timeout_s, training=False)}
+            r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
+            runs = {"solo": (*solo(n, r, s), []),
+                    "baseline": (*solo(n, r, s, learner=True), []),
+                    "processes": processes(n, r, s, w),
+                    "no_training": processes(n, r, s, w, training=False),
+                    "shipped": processes(n, r, s, w, shipped=True)}
             if compose is not None:
-                runs["compose"] = compose_stack(compose, n, args.rounds, args.seconds,
-                                                args.warmup_timeout_s)
-            for kind, (rates, kind_updates) in runs.items():
-                figures[kind][str(n)] = median(rates)
-                if kind in updates:
+                runs["compose"] = compose_stack(compose, n, r, s, w)
+            for kind, (rates, kind_updates, kind_ratios) in runs.items():
+                steps[kind][str(n)] = median(rates)
+                if any(kind_updates):
                     updates[kind][str(n)] = median(kind_updates)
+                if kind_ratios:
+                    ratio[kind][str(n)] = median(kind_ratios)
             print(f"bench pipeline: {n} actor(s): " + ", ".join(
                 f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}"
-                + (f" ({median(u):.1f} updates/s)" if k in updates else "")
-                for k, (v, u) in runs.items()), file=sys.stderr)
+                + (f" ({median(u):.1f} updates/s)" if any(u) else "")
+                for k, (v, u, _) in runs.items()), file=sys.stderr)
     finally:
         if compose is not None:
             compose.close()
-    keeps = {kind: {n: round(v / figures["solo"][n], 3) for n, v in figures[kind].items()}
-             for kind in ("processes", "no_training", "compose") if figures[kind]}
-    emit({"bench": "pipeline", "unit": "env steps/s, all actors together",
+
+    def share(of: dict, kind: str, base: str) -> dict:
+        return {n: round(v / of[base][n], 3) for n, v in of[kind].items() if of[base].get(n)}
+
+    emit({"bench": "pipeline", "unit": "env steps/s, all actors together; updates/s of the learner",
           "rounds": args.rounds, "seconds": args.seconds, "epsilon": EPSILON,
-          "solo": figures["solo"], "distributed": figures["processes"],
-          "distributed_no_training": figures["no_training"],
-          "compose": figures["compose"] or None, "keeps": keeps,
-          "learner_updates_per_s": {"distributed": updates["processes"],
-                                    "compose": updates["compose"] or None},
+          "env_steps_per_s": {k: v or None for k, v in steps.items()},
+          "updates_per_s": {k: v or None for k, v in updates.items()},
+          "samples_per_insert": {k: v or None for k, v in ratio.items()},
+          # The target: the distributed system keeps >= 90% of the same work done in one
+          # place on the same machine, env steps and updates both.
+          "keeps_of_baseline": {"env_steps": share(steps, "processes", "baseline"),
+                                "updates": share(updates, "processes", "baseline")},
+          "keeps_of_solo_actors": {k: share(steps, k, "solo")
+                                   for k in ("processes", "no_training", "compose") if steps[k]},
           "target_keeps": 0.9})
     return 0
 
