@@ -34,14 +34,15 @@ def _info(state: list, steps: int) -> dict:
 
 
 def obstacle_hit(info: dict) -> str:
-    """What the dino ran into: the obstacle overlapping it, else the nearest ahead ("" if
-    none); a pterodactyl's name carries its height (PTERODACTYL_50, _75 or _100)."""
+    """What the dino ran into, by the game's own type names: the obstacle overlapping it,
+    else the nearest ahead ("" if none); a pterodactyl's carries its height
+    (pterodactyl_50, _75 or _100)."""
     x0, x1 = info["trex"]["x"], info["trex"]["x"] + info["trex"]["width"]
     ahead = sorted((o for o in info["obstacles"] if o["x"] + o["width"] > x0), key=lambda o: o["x"])
     hit = next((o for o in ahead if o["x"] < x1), ahead[0] if ahead else None)
     if hit is None:
         return ""
-    return f"{hit['type']}_{round(hit['y'])}" if hit["type"] == "PTERODACTYL" else hit["type"]
+    return f"{hit['type']}_{round(hit['y'])}" if hit["type"].lower() == "pterodactyl" else hit["type"]
 
 
 class ChromeDinoEnv(gym.Env):

@@ -66,8 +66,9 @@ Episode = build("Episode", "episode", 2, SMALL_BYTES,
     Field("length", Int(), "agent steps"),
     Field("truncated", Bool(), "ended by a step cap or a browser restart, not a crash"),
     Field("speed", Float(0.0), "the game's speed at the end", 0.0),
-    Field("obstacle", Str(0, 64), "what the dino ran into: `CACTUS_SMALL`, `CACTUS_LARGE` or "
-          "`PTERODACTYL_<y>` (its height, 50, 75 or 100); empty when truncated", ""),
+    Field("obstacle", Str(0, 64), "what the dino ran into, by the game's own type name: "
+          "`cactusSmall`, `cactusLarge` or `pterodactyl_<y>` (its height, 50, 75 or 100); empty "
+          "when truncated", ""),
 ])
 
 ActorStatus = build("ActorStatus", "actor_status", 2, SMALL_BYTES,

@@ -73,3 +73,12 @@ def test_no_router(service, router_endpoint):
     line = _one_line(out)
     assert rc == 1
     assert router_endpoint in line and "dino router" in line
+
+
+def test_a_service_that_cannot_start_stops_dino_up(tmp_path, router_endpoint):
+    """Restarting cannot fix a start-up error: dino up stops, with the service's own line."""
+    rc, out = _run("up", "--run", "nothing-here", "--resume", "yes", "--router", router_endpoint,
+                   "--runs-dir", str(tmp_path), timeout=90)
+    assert rc == 1
+    assert "no checkpoint at" in out or "no replay snapshot at" in out
+    assert "failed to start" in out and "Traceback" not in out

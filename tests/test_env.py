@@ -93,7 +93,7 @@ def test_a_real_crash_ends_the_episode_with_minus_one(env):
             break
         assert reward == pytest.approx(0.1) and not truncated
     assert terminated and not truncated and reward == -1.0
-    assert info["crashed_into"].startswith(("CACTUS", "PTERODACTYL"))
+    assert info["crashed_into"].startswith(("cactus", "pterodactyl"))
     assert info["steps"] > 10
 
 
