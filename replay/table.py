@@ -69,9 +69,11 @@ class Table:
         """Restore a snapshot written by ``save`` into this (empty) table; returns its extra."""
         with np.load(path) as data:
             meta = json.loads(data["meta"].tobytes())
-            if meta["prioritized"] != self.prioritized:
-                raise ValueError(f"snapshot holds a {'prioritized' if meta['prioritized'] else 'uniform'} "
-                                 f"replay, this one is {'prioritized' if self.prioritized else 'uniform'}")
+            if (meta["capacity"], meta["prioritized"]) != (self.capacity, self.prioritized):
+                raise ValueError(
+                    f"snapshot holds capacity {meta['capacity']} (prioritized: "
+                    f"{meta['prioritized']}), this replay {self.capacity} (prioritized: "
+                    f"{self.prioritized})")
             self.ring.restore(meta, data)
             self.selector.restore(meta, data)
         return meta["extra"]

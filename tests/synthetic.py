@@ -37,6 +37,7 @@ class SyntheticActor:
         rng = np.random.default_rng(0)
         chunks = reliable_publisher(self.session, self.keys.transitions(self.actor))
         status = reliable_publisher(self.session, self.keys.actor_status(self.actor))
+        token = self.session.liveliness().declare_token(self.keys.alive("actor", self.actor))
         episodes = reliable_publisher(self.session, self.keys.episodes(self.actor))
         n = self.chunk
         while not self._stop.wait(self.period):
@@ -54,3 +55,4 @@ class SyntheticActor:
             for _ in range(int(terminals.sum())):
                 episodes.put(encode(Episode(self.actor, 7, 20, False)))
             status.put(encode(ActorStatus(self.actor, self.incarnation, self.env_steps, self.env_steps // 20, 1, 0.1)))
+        token.undeclare()

@@ -28,11 +28,12 @@ def test_sigterm_delivers_the_last_partial_chunk(router_endpoint, tmp_path):
             actor.send_signal(signal.SIGTERM)
             out, _ = actor.communicate(timeout=30)
             assert actor.returncode == 0, out[-2000:]
-            steps, episodes = map(int, re.search(r"stopping after (\d+) steps, (\d+) episodes", out).groups())
-            # Every step's frame plus one reset frame per episode started.
-            expected = steps + episodes + 1
+            steps = int(re.search(r"stopping after (\d+) steps", out).group(1))
+            # Every step is a transition (its frame follows the one before); reset frames
+            # are not.
+            expected = steps
             assert wait_for(lambda: stats[-1].inserted == expected, 10, 0.2), \
-                f"stored {stats[-1].inserted} of {expected} frames"
+                f"stored {stats[-1].inserted} of {expected} transitions"
     finally:
         for proc in (actor, replay, router):
             if proc.poll() is None:
