@@ -19,7 +19,7 @@ class ActorSettings:
     """Actor id, unique in the run (default: <hostname>-<pid>)."""
     frame_skip: int = 4
     """Game frames per action."""
-    n_actions: Literal[2, 3] = 2
+    n_actions: Literal[2, 3] = 3
     """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
     chunk_steps: int = 32
     """Steps per published chunk (an episode's end flushes the chunk early)."""

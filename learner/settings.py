@@ -1,4 +1,5 @@
-"""Every setting of the learner, in one typed object (the paper's values as defaults)."""
+"""Every setting of the learner, in one typed object: the defaults are the best configuration
+measured (docs/results.md); the paper's values are in the docstrings and `--preset paper`."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -19,20 +20,20 @@ class LearnerSettings:
     """Run id: namespaces every key, and names the folder runs/<run>/ of logs."""
     runs_dir: str = "runs"
     """Folder under which runs/<run>/metrics.jsonl is written."""
-    algo: Algo = "dqn"
+    algo: Algo = "ddqn"
     """Update rule: dqn (max target), ddqn (online argmax, target evaluates), esarsa (expectation under epsilon-greedy)."""
-    dueling: bool = False
+    dueling: bool = True
     """Dueling heads (separate state value and action advantages) on the same trunk."""
-    n_actions: Literal[2, 3] = 2
-    """Actions the network scores: 2 (noop, jump) or 3 (noop, jump, duck)."""
-    batch_size: int = 16
+    n_actions: Literal[2, 3] = 3
+    """Actions the network scores: 2 (noop, jump; the paper's) or 3 (noop, jump, duck: ducks on the ground, falls fast in the air)."""
+    batch_size: int = 32
     """Transitions per gradient step (the paper: 16)."""
     lr: float = 1e-4
     """Adam learning rate (the paper: 1e-4)."""
     gamma: float = 0.99
     """Discount factor (the paper: 0.99)."""
-    n_step: int = 1
-    """Steps per return: 1 is the paper's one-step target; n sums n rewards before bootstrapping."""
+    n_step: int = 3
+    """Steps per return: n sums n rewards before bootstrapping (the paper: 1, the one-step target)."""
     beta: float = 0.4
     """Importance-sampling exponent for batches from a prioritized replay (1: full correction)."""
     priority_eps: float = 1e-3

@@ -19,8 +19,8 @@ class ReplaySettings:
     """Transitions kept; the oldest are evicted first."""
     min_size: int = 1_000
     """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
-    samples_per_insert: float = 1.0
-    """Transitions sampled per transition inserted, kept by slowing whichever side is ahead (0: off; the paper's setting is 16)."""
+    samples_per_insert: float = 2.0
+    """Transitions sampled per transition inserted, kept by slowing whichever side is ahead (0: off; the paper trained 16 per step)."""
     rate_tolerance: float = 2_000.0
     """How many inserts' worth of samples either side may run ahead before it waits."""
     prioritized: bool = False

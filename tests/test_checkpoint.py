@@ -44,7 +44,7 @@ def test_missing_corrupt_and_foreign_checkpoints(tmp_path):
     (tmp_path / "learner.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(checkpoint.CheckpointError, match="unreadable"):
         checkpoint.load(tmp_path, trainer)
-    checkpoint.save(tmp_path, Trainer(LearnerSettings(device="cpu", dueling=True)), 1, {})
+    checkpoint.save(tmp_path, Trainer(LearnerSettings(device="cpu", dueling=not trainer.settings.dueling)), 1, {})
     with pytest.raises(checkpoint.CheckpointError, match="--dueling"):
         checkpoint.load(tmp_path, trainer)
 

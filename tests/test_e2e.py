@@ -6,6 +6,7 @@ import signal
 import time
 
 from cli.up import STOP_GRACE_S
+from learner.settings import LearnerSettings
 from conftest import browser_descendants, dino, still_running, wait_for
 
 
@@ -44,7 +45,7 @@ def test_whole_loop_trains_delivers_weights_and_stops_cleanly(tmp_path, router_e
     last = rows[-1]
     assert last["transitions"] > 300, "transitions reached the replay"
     assert last["replay_size"] > 300
-    assert last["updates"] > 0 and last["samples"] == 16 * last["updates"]
+    assert last["updates"] > 0 and last["samples"] == LearnerSettings().batch_size * last["updates"]
     assert last["weights_version"] >= 2
     assert last["actors_alive"] == 1 or any(r["actors_alive"] == 1 for r in rows)
     steps = [r["env_steps"] for r in rows]

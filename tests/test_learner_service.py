@@ -5,8 +5,10 @@ import signal
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from conftest import dino, wait_for
+from learner.settings import LearnerSettings
 from proto.keys import Keys
 from proto.messages import Weights, decode
+from proto.network import QNetwork
 from proto.transport import open_client
 from synthetic import SyntheticActor
 
@@ -39,7 +41,8 @@ def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
             with open_client(router_endpoint) as s:
                 replies = [r.ok for r in s.get(Keys(run).weights_latest, timeout=5) if r.ok]
             latest = decode(replies[0].payload.to_bytes(), Weights)
-            assert latest.version >= 2 and latest.arch.startswith("nature-cnn")
+            assert latest.version >= 2 and latest.arch == QNetwork(
+                LearnerSettings().n_actions, LearnerSettings().dueling).arch
             _stop(learner)
             first = _rows(metrics)
             assert (tmp_path / run / "checkpoints" / "learner.pt").is_file()
@@ -88,7 +91,7 @@ def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
         with SyntheticActor(router_endpoint, run):
             def trained():
                 rows = _rows(metrics)
-                return rows and rows[-1]["updates"] >= 30 and rows[-1]["replay_priorities_updated"] >= 16 * 20
+                return rows and rows[-1]["updates"] >= 30 and rows[-1]["replay_priorities_updated"] >= LearnerSettings().batch_size * 20
             assert wait_for(trained, 90), _rows(metrics)[-1:]
         for proc in reversed(procs):
             _stop(proc)

@@ -3,13 +3,17 @@ import dataclasses
 import json
 import re
 
+from cli.presets import PRESETS
 from cli.report import main
 from cli.services import SERVICES
 
 
-def _settings(algo: str, seed: int, **learner) -> dict:
-    s = {name: dataclasses.asdict(SERVICES[name].settings()) for name in ("replay", "learner")}
-    s["actor-0"] = dataclasses.asdict(SERVICES["actor"].settings())
+def _settings(preset: str, algo: str, seed: int, **learner) -> dict:
+    """Every service's settings as dino up records them, under a preset."""
+    s = {}
+    for name, key in (("replay", "replay"), ("learner", "learner"), ("actor", "actor-0")):
+        fields = dataclasses.asdict(SERVICES[name].settings())
+        s[key] = {k: PRESETS[preset].get(k, v) for k, v in fields.items()}
     s["learner"].update(algo=algo, seed=seed, **learner)
     s["replay"]["seed"] = seed
     return s
@@ -33,7 +37,8 @@ def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, **le
     preset = "paper" if not learner else "best"
     (d / "run.json").write_text(json.dumps({"sessions": [{
         "command": f"dino up --algo {algo} --seed {seed}", "preset": preset, "git_commit": "abc",
-        "machine": {"cpu": "test"}, "started": "2026-12-16", "settings": _settings(algo, seed, **learner)}]}))
+        "machine": {"cpu": "test"}, "started": "2026-12-16",
+        "settings": _settings(preset, algo, seed, **learner)}]}))
     if eval_mean is not None:
         results = [{"score": eval_mean + d_, "steps": 100, "truncated": False, "speed": 9.0,
                     "obstacle": "CACTUS_LARGE"} for d_ in (-10, 10)]
@@ -49,7 +54,7 @@ def test_report_from_run_folders(tmp_path):
             _run(tmp_path, "ddqn-0", "ddqn", 0, 3000, eval_mean=2000),
             _run(tmp_path, "ddqn-1", "ddqn", 1, 3200, eval_mean=2200),
             _run(tmp_path, "esarsa-0", "esarsa", 0, 400, n_episodes=30),
-            _run(tmp_path, "best-0", "ddqn", 0, 9000, dueling=True, n_step=3)]
+            _run(tmp_path, "best-0", "ddqn", 0, 9000, n_step=5)]
     out = tmp_path / "results"
     assert main([str(r) for r in runs] + ["--out", str(out)]) == 0
     md = (tmp_path / "results.md").read_text()
@@ -61,7 +66,8 @@ def test_report_from_run_folders(tmp_path):
     # dqn: max scores 900 and 1100 at episode 20 (env steps 250 * 21), evals 500 and 700.
     assert table["dqn"][:5] == ["2", "paper", "5,250 ± 0", "1,000 ± 100", "40 ± 0"]
     assert table["dqn"][8:11] == ["600 ± 100", "10 ± 0", "710"]
-    assert table["ddqn, dueling, n_step=3"][3] == "9,000" and table["ddqn, dueling, n_step=3"][1] == "best"
+    best = next(label for label in table if label.startswith("ddqn, ") and "n_step=5" in label)
+    assert table[best][3] == "9,000" and table[best][1] == "best"
     assert table["esarsa"][4] == "30" and table["esarsa"][8] == "-"
     # The paper's comparison, answered from the seeds' spread.
     assert re.search(r"DDQN beats DQN\?\*\* greedy evaluation mean: dqn 600 ± 100 \(2 seeds\), "
