@@ -153,6 +153,8 @@ class Child:
         self.restart_at: float | None = None
 
     def start(self) -> None:
+        if self.proc is not None:  # what a dead service left behind (a killed actor's browser)
+            _signal_group(self.proc, signal.SIGKILL)
         # Its own process group, so that a stop reaches chromedriver and Chromium too.
         self.proc = subprocess.Popen([sys.executable, "-m", "cli", self.command,
                                       *to_flags(self.settings)], start_new_session=True)
