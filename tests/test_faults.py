@@ -12,7 +12,7 @@ import psutil
 import pytest
 import zenoh
 
-from conftest import dino, wait_for
+from conftest import browser_descendants, dino, still_running, wait_for
 from proto.keys import Keys
 from proto.messages import ReplayStats, Weights, decode
 from proto.transport import open_client
@@ -82,8 +82,11 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
             keys.replay_stats, lambda s: stats.append(decode(s.payload.to_bytes(), ReplayStats)))
         assert wait_for(lambda: versions and stats, 10, 0.1)
 
-        # An actor: its token goes at once, it is back within 15 s, the log saw it gone.
-        killed = _kill(run.service("actor"))
+        # An actor: its token goes at once, it is back within 15 s, the log saw it gone,
+        # and its browser does not outlive it.
+        actor = run.service("actor")
+        browser = browser_descendants(actor.pid)
+        killed = _kill(actor)
         gone = wait_for(lambda: [t for t, kind, _ in tokens if t > killed and "DELETE" in kind], 5, 0.02)
         assert gone, "the actor's liveliness token stayed"
         figures["actor token gone s"] = gone[0] - killed
@@ -94,6 +97,7 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         assert back[0] - killed < 15
         assert wait_for(lambda: run.said("actor-0 exited with status -9; restart 1"), 5, 0.1)
         assert any(r["actors_alive"] == 0 for r in run.rows() if r["time"] > time.time() - 30)
+        assert wait_for(lambda: not still_running(browser), 10, 0.2), "the killed actor's browser lives on"
 
         # The learner: back from its checkpoint, versions go on upward.
         before = max(versions)
