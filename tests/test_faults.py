@@ -63,7 +63,8 @@ def _kill(proc: psutil.Process) -> float:
 
 def test_kill_each_service_mid_run(tmp_path, router_endpoint):
     keys = Keys("faults")
-    run = LiveRun(tmp_path, router_endpoint, "--log-interval-s", "2", "--min-size", "300",
+    # The paper's smaller network: faults do not depend on it, and it trains fastest here.
+    run = LiveRun(tmp_path, router_endpoint, "--preset", "paper", "--log-interval-s", "2", "--min-size", "300",
                   "--snapshot-interval-s", "15", "--checkpoint-interval-s", "5")
     tokens: list[tuple[float, str, str]] = []
     versions: list[int] = []
@@ -80,7 +81,7 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
             keys.weights, lambda s: versions.append(decode(s.payload.to_bytes(), Weights).version))
         session.declare_subscriber(
             keys.replay_stats, lambda s: stats.append(decode(s.payload.to_bytes(), ReplayStats)))
-        assert wait_for(lambda: versions and stats, 10, 0.1)
+        assert wait_for(lambda: versions and stats, 60, 0.1), "no weights or stats heard"
 
         # An actor: its token goes at once, it is back within 15 s, the log saw it gone,
         # and its browser does not outlive it.

@@ -96,7 +96,8 @@ def test_hostile_payloads_on_every_key_while_training(tmp_path, router_endpoint)
     keys = Keys("fuzz")
     metrics = tmp_path / "fuzz" / "metrics.jsonl"
     up = dino("up", "--run", "fuzz", "--router", router_endpoint, "--runs-dir", str(tmp_path),
-              "--min-size", "300", "--log-interval-s", "1", "--snapshot-interval-s", "0")
+              "--preset", "paper", "--min-size", "300", "--log-interval-s", "1",
+              "--snapshot-interval-s", "0")
 
     def last():
         lines = metrics.read_text().splitlines() if metrics.exists() else []

@@ -23,7 +23,7 @@ def test_a_stopped_actor_holds_up_no_one(tmp_path, router_endpoint):
     keys = Keys("stall")
     metrics = tmp_path / "stall" / "metrics.jsonl"
     up = dino("up", "--run", "stall", "--router", router_endpoint, "--runs-dir", str(tmp_path),
-              "--actors", "2", "--min-size", "300", "--log-interval-s", "1",
+              "--preset", "paper", "--actors", "2", "--min-size", "300", "--log-interval-s", "1",
               "--samples-per-insert", "0")
     progress: dict[str, list[tuple[float, int]]] = {"actor-0": [], "actor-1": []}
     try:
@@ -60,7 +60,7 @@ def test_a_stopped_actor_holds_up_no_one(tmp_path, router_endpoint):
 def test_a_stopped_replay_holds_everyone_then_they_carry_on(tmp_path, router_endpoint):
     metrics = tmp_path / "stall2" / "metrics.jsonl"
     up = dino("up", "--run", "stall2", "--router", router_endpoint, "--runs-dir", str(tmp_path),
-              "--min-size", "300", "--log-interval-s", "1")
+              "--preset", "paper", "--min-size", "300", "--log-interval-s", "1")
 
     def rows():
         return [json.loads(x) for x in metrics.read_text().splitlines()] if metrics.exists() else []
