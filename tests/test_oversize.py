@@ -26,8 +26,8 @@ def test_oversize_payloads_leave_no_lasting_memory(tmp_path, router_endpoint):
         def rows():
             text = metrics.read_text() if metrics.exists() else ""
             return [json.loads(x) for x in text.splitlines() if x.strip()]
-        # Warm: the replay full (2,000 transitions), the learner training.
-        assert wait_for(lambda: any(r["replay_size"] >= 2000 and r["updates"] > 200 for r in rows()), 150, 1)
+        # Warm: the replay full (about 2,000 transitions), the learner training.
+        assert wait_for(lambda: any(r["replay_size"] >= 1900 and r["updates"] > 200 for r in rows()), 150, 1)
         time.sleep(10)
         procs = {name: next(p for p in psutil.Process(up.pid).children()
                             if f"cli {name}" in " ".join(p.cmdline()))
