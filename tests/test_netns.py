@@ -168,7 +168,8 @@ def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp
             time.sleep(10)
             _ip("-n", hosts.b, "link", "set", hosts.vb, "up")
             restored = time.monotonic()
-            before = {a: per_actor[a]["chunks"] for a in per_actor}
+            now = json.loads(stats.read_text())["actors"]  # what reached the replay until now
+            before = {a: now.get(a, {}).get("chunks", 0) for a in per_actor}
 
             def resumed():
                 now = json.loads(stats.read_text())["actors"]
