@@ -68,7 +68,7 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
                     obs, _ = env.reset()
                 if n % 8 == 0 and time.perf_counter() - start >= seconds:
                     break
-            results.put((r, n / (time.perf_counter() - start)))
+            results.put(("steps", r, n / (time.perf_counter() - start)))
     finally:
         env.close()
 
@@ -76,6 +76,7 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
 def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
     """The plain learner loop (bench learner's), training flat out beside the solo actors."""
     import numpy as np
+    import torch
 
     from learner.settings import LearnerSettings
     from learner.trainer import Trainer
@@ -87,7 +88,6 @@ def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
     table = Table(6000)
     for c in random_chunks("plain", 6000 // 32):
         table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
-    import torch
     torch.set_num_threads(settings.torch_threads)
     trainer, rng = Trainer(settings), np.random.default_rng(0)
     for r in range(rounds):
@@ -96,7 +96,7 @@ def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
         while time.perf_counter() - start < seconds:
             trainer.step(table.sample(settings.batch_size, rng, settings.n_step))
             n += 1
-        results.put((r, -n / (time.perf_counter() - start)))  # negative: updates, not steps
+        results.put(("updates", r, n / (time.perf_counter() - start)))
 
 
 def solo(n: int, rounds: int, seconds: float, learner: bool = False) -> tuple[list[float], list[float]]:
@@ -114,9 +114,9 @@ def solo(n: int, rounds: int, seconds: float, learner: bool = False) -> tuple[li
     try:
         per_round, updates = [0.0] * rounds, [0.0] * rounds
         for _ in range(len(procs) * rounds):
-            r, rate = results.get(timeout=300 + 2 * seconds)
-            if rate < 0:
-                updates[r] = -rate
+            kind, r, rate = results.get(timeout=300 + 2 * seconds)
+            if kind == "updates":
+                updates[r] = rate
             else:
                 per_round[r] += rate
         return per_round, updates

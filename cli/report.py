@@ -121,7 +121,8 @@ def paper_comparison(groups: dict[str, list[Run]]) -> str:
     lines = []
 
     def stats(runs, key):
-        v = np.array([run_summary(r)[key] for r in runs if run_summary(r)[key] is not None], float)
+        values = (run_summary(r)[key] for r in runs)
+        v = np.array([x for x in values if x is not None], float)
         return v
 
     for other, claim in (("ddqn", "DDQN beats DQN"), ("esarsa", "Expected SARSA lags DQN")):

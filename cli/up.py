@@ -93,16 +93,16 @@ def up_settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
         parser.error("--resume needs --run RUN_ID, the run to continue")
     chosen = {service: {o.name: getattr(args, o.dest) for o in opts}
               for service, opts in service_options(PRESETS[args.preset]).items()}
-    learner = SERVICES["learner"].settings(**chosen["learner"], router=up.router, run="-",
-                                           runs_dir=up.runs_dir, resume=up.resume, seed=up.seed)
-    run = up.run or f"{learner.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+    run = up.run or f"{chosen['learner']['algo']}-{time.strftime('%Y%m%d-%H%M%S')}"
     up = dataclasses.replace(up, run=run)
     services = {
         "router": SERVICES["router"].settings(listen=up.router),
         "replay": SERVICES["replay"].settings(**chosen["replay"], router=up.router, run=run,
                                               runs_dir=up.runs_dir, resume=up.resume,
                                               seed=up.seed),
-        "learner": dataclasses.replace(learner, run=run),
+        "learner": SERVICES["learner"].settings(**chosen["learner"], router=up.router, run=run,
+                                                runs_dir=up.runs_dir, resume=up.resume,
+                                                seed=up.seed),
     }
     for i in range(up.actors):
         services[f"actor-{i}"] = SERVICES["actor"].settings(

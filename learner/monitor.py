@@ -116,7 +116,7 @@ class Monitor:
             self.recent_scores.append(msg.score)
             self.score_max = max(self.score_max, msg.score)
             self.new_episodes.append({
-                "time": round(time.time(), 3), "env_steps": sum(c.total for c in self.counts.values()),
+                "time": round(time.time(), 3), "env_steps": self._env_steps(),
                 **dataclasses.asdict(msg)})
 
     def _on_replay(self, msg: ReplayStats, _where: str) -> None:
@@ -152,7 +152,11 @@ class Monitor:
     def env_steps(self) -> int:
         """Environment steps of the run: every actor, stopped and restarted ones included."""
         with self._lock:
-            return sum(c.total for c in self.counts.values())
+            return self._env_steps()
+
+    def _env_steps(self) -> int:
+        """The sum over actor ids; the caller holds the lock."""
+        return sum(c.total for c in self.counts.values())
 
     def take_new_episodes(self) -> list[dict]:
         with self._lock:
@@ -177,7 +181,7 @@ class Monitor:
             lags = [weights_version - a["policy_version"] for actor, a in acting.items()
                     if actor in self.alive and a.get("policy_version", 0) > 0]
             return {
-                "env_steps": sum(c.total for c in self.counts.values()),
+                "env_steps": self._env_steps(),
                 "replay_heard": replay is not None,
                 "transitions": self.replay_counters.inserted,
                 "replay_size": replay.size if replay else 0,
