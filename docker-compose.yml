@@ -4,9 +4,13 @@
 #   docker compose logs -f learner            the learner's throughput lines
 #   docker compose down                       stop; the runs volume (metrics, checkpoints,
 #                                             replay snapshots) stays for the next `up`
+# Credentials: the router lets in only this stack's services, each limited to its own keys
+# (proto/access.py). Make them once, before the first `up` (the containers run as 10001):
+#   python3 -m cli secrets --dir docker/secrets --owner 10001
 # Several machines: the router, replay and learner on one (DINO_ROUTER_BIND=0.0.0.0, TCP 7447
 # open), actors elsewhere with DINO_ROUTER=tcp/<that machine>:7447 and
 #   docker compose up -d --no-deps --scale actor=N actor
+# with docker/secrets/actor copied from the router's machine (or DINO_SECRETS=<its folder>).
 # Every setting is an environment variable: set it in the shell or in .env. Each flag of a
 # service (`dino learner --help`, ...) is read from the DINO_<FLAG> variable listed under that
 # service when it is set, and keeps the service's own default when not; DINO_PRESET=paper
@@ -38,8 +42,11 @@ services:
     build: {<<: *build, target: router}
     image: ${DINO_IMAGE_PREFIX:-dino/}router:${DINO_TAG:-latest}
     restart: ${DINO_RESTART:-unless-stopped}
+    secrets: [users]
     environment:
       - DINO_LISTEN=tcp/0.0.0.0:7447
+      - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_USERS=/run/secrets/users
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
     ports:
       # Actors on other machines connect here: set DINO_ROUTER_BIND=0.0.0.0 (and open the port).
@@ -53,9 +60,11 @@ services:
     <<: *service
     build: {<<: *build, target: replay}
     image: ${DINO_IMAGE_PREFIX:-dino/}replay:${DINO_TAG:-latest}
+    secrets: [replay]
     environment:
       - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_CREDENTIALS=/run/secrets/replay
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
       - DINO_PRESET
@@ -77,9 +86,11 @@ services:
     <<: *service
     build: {<<: *build, target: learner}
     image: ${DINO_IMAGE_PREFIX:-dino/}learner:${DINO_TAG:-latest}
+    secrets: [learner]
     environment:
       - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_CREDENTIALS=/run/secrets/learner
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
       - DINO_PRESET
@@ -120,9 +131,11 @@ services:
     deploy:
       replicas: ${DINO_ACTORS:-1}
     # No DINO_ID: each replica's id is <container hostname>-<pid>, unique in the run.
+    secrets: [actor]
     environment:
       - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
       - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_CREDENTIALS=/run/secrets/actor
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
       - DINO_PRESET
       - DINO_MAX_STEPS
@@ -140,3 +153,9 @@ services:
 
 volumes:
   runs:
+
+secrets:
+  users: {file: "${DINO_SECRETS:-./docker/secrets}/users"}
+  replay: {file: "${DINO_SECRETS:-./docker/secrets}/replay"}
+  learner: {file: "${DINO_SECRETS:-./docker/secrets}/learner"}
+  actor: {file: "${DINO_SECRETS:-./docker/secrets}/actor"}

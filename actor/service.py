@@ -92,7 +92,7 @@ def run(settings: ActorSettings, stop: threading.Event) -> None:
                         max_steps=settings.max_steps or None, transport=settings.transport)
     try:
         env.browser  # launch now: a missing browser fails before anything is published
-        with open_client(settings.router) as session:
+        with open_client(settings.router, credentials=settings.credentials) as session:
             _play(settings, actor_id, keys, seed, env, policy, session, stop)
     finally:
         env.close()

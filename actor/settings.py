@@ -13,6 +13,8 @@ from .browser import Transport
 class ActorSettings:
     router: str = DEFAULT_ROUTER
     """Zenoh router endpoint to connect to."""
+    credentials: str = ""
+    """File holding this service's user:password, from the run's secrets (runs/<run>/secrets/actor.<id> or actor); empty: connect without (a router with --auth off)."""
     run: str = "dino"
     """Run id: namespaces every key of this run."""
     id: str = ""

@@ -139,7 +139,7 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
     key = keys.transitions("bench-0")
     ctx = mp.get_context("spawn")
     ready, done, counts = ctx.Event(), ctx.Event(), ctx.Queue()
-    router_proc = spawn("router", "--listen", router)
+    router_proc = spawn("router", "--listen", router, "--auth", "off")
     sub = ctx.Process(target=_count_chunks, args=(router, key, ready, done, counts), daemon=True)
     env = ChromeDinoEnv()
     rates: dict[str, list[float]] = {"actor": [], "torch_forward": []}

@@ -62,7 +62,7 @@ def service_updates_per_s(seconds: float, transitions: int, settings: LearnerSet
     run = f"bench-learner-{int(time.time())}"
     with tempfile.TemporaryDirectory() as runs:
         common = ["--router", router, "--run", run]
-        procs = [spawn("router", "--listen", router),
+        procs = [spawn("router", "--listen", router, "--auth", "off"),
                  # Rate limiting off: with no actor inserting, the ratio would soon stop the learner.
                  spawn("replay", *common, "--min-size", str(transitions // 2), "--runs-dir", runs,
                        "--samples-per-insert", "0", "--snapshot-interval-s", "0")]

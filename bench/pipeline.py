@@ -37,6 +37,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from proto.access import USERS, actor_user, ensure_secrets, secrets_dir
+
 from .common import emit, free_endpoint, median, spawn, stop
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -184,11 +186,16 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         common = ["--router", router, "--run", run]
         idle = [] if training else ["--min-size", str(NEVER)]
         limiter = [] if shipped else ["--samples-per-insert", "0"]
-        procs = [spawn("router", "--listen", router),
+        # Authenticated, with the router's access control, as dino up runs them.
+        secrets = secrets_dir(runs, run)
+        ensure_secrets(secrets, [f"bench-{i}" for i in range(n)])
+        procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
                  spawn("replay", *common, "--runs-dir", runs, *limiter,
-                       "--snapshot-interval-s", "0", *idle),
-                 spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", "1")]
-        procs += [spawn("actor", *common, "--id", f"bench-{i}") for i in range(n)]
+                       "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay")),
+                 spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", "1",
+                       "--credentials", str(secrets / "learner"))]
+        procs += [spawn("actor", *common, "--id", f"bench-{i}",
+                        "--credentials", str(secrets / actor_user(f"bench-{i}"))) for i in range(n)]
         metrics = Path(runs) / run / "metrics.jsonl"
         try:
             return measure(lambda: metrics.read_text() if metrics.exists() else "", n, rounds,

@@ -49,7 +49,7 @@ def service(transitions: int, batch: int, seconds: float) -> dict:
     router = free_endpoint()
     run = f"bench-replay-{int(time.time())}"
     keys = Keys(run)
-    procs = [spawn("router", "--listen", router),
+    procs = [spawn("router", "--listen", router, "--auth", "off"),
              spawn("replay", "--router", router, "--run", run, "--capacity", str(transitions),
                    "--min-size", "100", "--samples-per-insert", "0", "--snapshot-interval-s", "0",
                    "--stats-interval-s", "0.2")]

@@ -19,6 +19,7 @@ COMMANDS = {
     **{name: service.help for name, service in SERVICES.items()},
     "eval": "play seeded episodes with a policy (scripted, random, always-jump or a checkpoint)",
     "report": "regenerate docs/results.md and its figures from run folders",
+    "secrets": "make a run's credentials (dino up does it itself; compose needs them first)",
     "bench": "run a benchmark; it prints a final JSON line",
 }
 
@@ -78,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["eval"]:
         from .evaluate import main as evaluate
         return evaluate(argv[1:])
+    if argv[:1] == ["secrets"]:
+        from .secrets import main as secrets
+        return secrets(argv[1:])
     if argv[:1] == ["report"]:
         from .report import main as report
         return report(argv[1:])

@@ -31,7 +31,9 @@ class Service:
 
     @property
     def fatal(self) -> tuple[type[Exception], ...]:
-        return (_load("proto.transport:RouterUnreachable"), *map(_load, self.fatal_refs))
+        common = ("proto.transport:RouterUnreachable", "proto.transport:SessionRefused",
+                  "proto.access:CredentialsError")
+        return tuple(map(_load, (*common, *self.fatal_refs)))
 
 
 SERVICES = {

@@ -20,6 +20,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from typing import Literal
+
+from proto.access import USERS, actor_user, ensure_secrets, secrets_dir
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
 
@@ -53,11 +56,14 @@ class UpSettings:
     """Seed of the run: the learner's and the replay's, and actor i's game and exploration seed 1000 * seed + i."""
     duration_s: float = 0.0
     """Stop by itself after this many seconds (0: run until Ctrl-C, SIGTERM or the learner's --total-env-steps)."""
+    auth: Literal["on", "off"] = "on"
+    """on: the router lets in only this run's services, by the credentials dino up keeps in runs/<run>/secrets/, each limited to its own keys; off: anyone who reaches --router."""
 
 
 # Fields dino up sets for every service itself, from its own flags.
-OWN = ("router", "run", "runs_dir", "resume", "seed", "id", "listen")
-MANAGED = ("replay", "learner", "actor")  # the router takes only --listen
+OWN = ("router", "run", "runs_dir", "resume", "seed", "id", "listen", "auth", "users",
+       "credentials")
+MANAGED = ("replay", "learner", "actor")  # the router's settings are all dino up's own
 
 
 def service_options(defaults: dict) -> dict[str, list[Option]]:
@@ -95,18 +101,25 @@ def up_settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
               for service, opts in service_options(PRESETS[args.preset]).items()}
     run = up.run or f"{chosen['learner']['algo']}-{time.strftime('%Y%m%d-%H%M%S')}"
     up = dataclasses.replace(up, run=run)
+    secrets = secrets_dir(up.runs_dir, run)
+
+    def credentials(user: str) -> str:
+        return str(secrets / user) if up.auth == "on" else ""
+
     services = {
-        "router": SERVICES["router"].settings(listen=up.router),
+        "router": SERVICES["router"].settings(listen=up.router, run=run, auth=up.auth,
+                                              users=str(secrets / USERS)),
         "replay": SERVICES["replay"].settings(**chosen["replay"], router=up.router, run=run,
                                               runs_dir=up.runs_dir, resume=up.resume,
-                                              seed=up.seed),
+                                              seed=up.seed, credentials=credentials("replay")),
         "learner": SERVICES["learner"].settings(**chosen["learner"], router=up.router, run=run,
                                                 runs_dir=up.runs_dir, resume=up.resume,
-                                                seed=up.seed),
+                                                seed=up.seed, credentials=credentials("learner")),
     }
     for i in range(up.actors):
         services[f"actor-{i}"] = SERVICES["actor"].settings(
-            **chosen["actor"], router=up.router, run=run, id=f"actor-{i}", seed=1000 * up.seed + i)
+            **chosen["actor"], router=up.router, run=run, id=f"actor-{i}", seed=1000 * up.seed + i,
+            credentials=credentials(actor_user(f"actor-{i}")))
     return up, services
 
 
@@ -224,6 +237,8 @@ def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str
         print(f"dino up: error: {exc}", file=sys.stderr)
         return 1
     _record_run(up, services, argv, preset)
+    if up.auth == "on":  # kept from session to session: a resumed run's remote actors stay in
+        ensure_secrets(secrets_dir(up.runs_dir, up.run), [f"actor-{i}" for i in range(up.actors)])
     children = [Child(name, name.split("-")[0], s) for name, s in services.items()]
     for child in children:
         child.start()

@@ -115,7 +115,7 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
     resume = resumes(settings.resume, checkpoint.exists(ckpt_dir))
     restored = checkpoint.load(ckpt_dir, trainer) if resume else {}
     monitor = Monitor(restored.get("fleet"))
-    with open_client(settings.router) as session:
+    with open_client(settings.router, credentials=settings.credentials) as session:
         monitor.attach(session, keys)
         heard = monitor.newest_policy_version(wait_s=3.0)
         if heard > restored.get("weights_version", 0):

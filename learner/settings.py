@@ -16,6 +16,8 @@ ALGOS = get_args(Algo)
 class LearnerSettings:
     router: str = DEFAULT_ROUTER
     """Zenoh router endpoint to connect to."""
+    credentials: str = ""
+    """File holding this service's user:password, from the run's secrets (runs/<run>/secrets/learner); empty: connect without (a router with --auth off)."""
     run: str = "dino"
     """Run id: namespaces every key, and names the folder runs/<run>/ of logs."""
     runs_dir: str = "runs"

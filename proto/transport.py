@@ -5,14 +5,16 @@ import ctypes
 import json
 import logging
 import os
+import socket
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Literal
 
 import zenoh
 
+from .access import USERS, access_control, read_credential, read_users, secrets_dir
 from .messages import MAX_PAYLOAD, WireError, decode
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -24,8 +26,10 @@ log = logging.getLogger("dino.transport")
 def _base_config(mode: str) -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
-    # Multicast scouting does not work on loopback and must stay off on shared hosts.
+    # No scouting: multicast does not work on loopback and must stay off on shared hosts, and
+    # peers that gossip would reach each other around the router's access control.
     c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
     # Zenoh's shared-memory pool (16 MB a process) buys nothing over TCP and counts as resident.
     c.insert_json5("transport/shared_memory/enabled", "false")
     # A message larger than any valid payload is dropped by the link that receives it, before
@@ -34,14 +38,25 @@ def _base_config(mode: str) -> zenoh.Config:
     return c
 
 
-def router_config(listen: str) -> zenoh.Config:
+def router_config(listen: str, run: str | None = None, users: str | None = None) -> zenoh.Config:
+    """A router on ``listen``; with ``users`` (a users file), only those users get a session,
+    each limited to its role's keys of ``run`` (proto/access.py)."""
     c = _base_config("router")
     c.insert_json5("listen/endpoints", json.dumps([listen]))
+    if users is not None:
+        c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
+        c.insert_json5("access_control", json.dumps(access_control(run, read_users(users))))
     return c
 
 
-def client_config(router: str, wait_for_router: bool = True) -> zenoh.Config:
+def client_config(router: str, wait_for_router: bool = True,
+                  credentials: str = "") -> zenoh.Config:
+    """A client of ``router``, authenticated by the user:password in file ``credentials``."""
     c = _base_config("client")
+    if credentials:
+        user, password = read_credential(credentials)
+        c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     c.insert_json5("connect/endpoints", json.dumps([router]))
     # Wait for the router instead of failing at once, and retry fast once it is gone.
     c.insert_json5("connect/timeout_ms", "-1" if wait_for_router else "3000")
@@ -53,24 +68,53 @@ class RouterUnreachable(RuntimeError):
     pass
 
 
-def open_client(router: str, timeout_s: float | None = None) -> zenoh.Session:
-    """A client session connected to ``router``; RouterUnreachable after ``timeout_s``.
+class SessionRefused(RuntimeError):
+    """The router is there but refuses this session: no credentials, or wrong ones."""
+
+
+def open_client(router: str, timeout_s: float | None = None,
+                credentials: str = "") -> zenoh.Session:
+    """A client session connected to ``router``; RouterUnreachable after ``timeout_s``, or
+    SessionRefused where the router answers but will not let these credentials in.
 
     The default timeout is DINO_ROUTER_TIMEOUT_S seconds (30), long enough for a router
     that starts at the same time.
     """
     if timeout_s is None:
         timeout_s = float(os.environ.get("DINO_ROUTER_TIMEOUT_S", "30"))
+    config = client_config(router, wait_for_router=False, credentials=credentials)
     deadline = time.monotonic() + timeout_s
+    refused = 0
     while True:
         try:
-            return zenoh.open(client_config(router, wait_for_router=False))
+            return zenoh.open(config)
         except zenoh.ZError:
+            # Zenoh says "timeout" both when nobody listens and when the router turns the
+            # session down; a router that accepts the TCP connection is there.
+            refused = refused + 1 if _listening(router) else 0
+            if refused >= 2:
+                who = f"the user in {credentials}" if credentials else "a client without credentials"
+                raise SessionRefused(
+                    f"the router at {router} refused {who}: pass --credentials with this "
+                    f"service's file from the run's secrets (runs/<run>/secrets/)") from None
             if time.monotonic() >= deadline:
                 raise RouterUnreachable(
                     f"no Zenoh router reachable at {router} after {timeout_s:.0f} s; start one "
                     f"with 'dino router --listen {router}' or pass --router") from None
             time.sleep(0.5)
+
+
+def _listening(endpoint: str) -> bool:
+    """Whether something accepts TCP connections at a tcp/host:port endpoint."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return False
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+            return True
+    except OSError:
+        return False
 
 
 def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
@@ -159,17 +203,28 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
 class RouterSettings:
     listen: str = DEFAULT_ROUTER
     """Endpoint to listen on (tcp/0.0.0.0:7447 lets other machines in)."""
+    run: str = "dino"
+    """The run whose services the router serves: they may use its keys only."""
+    auth: Literal["on", "off"] = "on"
+    """on: only the users in --users get a session, each limited to its role's keys; off: anyone who reaches --listen may use every key."""
+    users: str = ""
+    """The run's users file, from dino secrets (default: runs/<run>/secrets/users)."""
 
 
 def run_router(settings: RouterSettings, stop: threading.Event) -> None:
     """Run a Zenoh router on ``settings.listen`` until ``stop`` is set."""
     listen = settings.listen
+    users = None
+    if settings.auth == "on":
+        users = settings.users or str(secrets_dir("runs", settings.run) / USERS)
+    config = router_config(listen, settings.run, users)
     try:
-        session = zenoh.open(router_config(listen))
+        session = zenoh.open(config)
     except zenoh.ZError as exc:
         raise RouterUnreachable(
             f"cannot listen on {listen} ({exc}); is another router running? pick --listen") from None
     with session:
-        log.info("router listening on %s", listen)
+        log.info("router listening on %s for run %s, %s", listen, settings.run,
+                 f"users from {users}" if users else "open to anyone (--auth off)")
         while not stop.wait(5.0):
             release_free_memory()

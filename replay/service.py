@@ -207,7 +207,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
         except (ValueError, KeyError, OSError) as exc:
             raise SnapshotError(f"cannot resume from {snapshot}: {exc}") from None
         log.info("replay resumed %d transitions from %s", replay.table.size, snapshot)
-    with open_client(settings.router) as session:
+    with open_client(settings.router, credentials=settings.credentials) as session:
         session.declare_subscriber(keys.all_transitions,
                                    defended(TransitionChunk, replay.insert, replay.rejections))
         session.declare_subscriber(keys.priorities,

@@ -11,6 +11,8 @@ from proto.transport import DEFAULT_ROUTER
 class ReplaySettings:
     router: str = DEFAULT_ROUTER
     """Zenoh router endpoint to connect to."""
+    credentials: str = ""
+    """File holding this service's user:password, from the run's secrets (runs/<run>/secrets/replay); empty: connect without (a router with --auth off)."""
     run: str = "dino"
     """Run id: namespaces every key of this run, and names runs/<run>/replay/."""
     runs_dir: str = "runs"

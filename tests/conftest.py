@@ -25,6 +25,11 @@ def dino(*args: str, **kwargs) -> subprocess.Popen:
                             text=True, **kwargs)
 
 
+def credentials(runs_dir, run: str, user: str) -> str:
+    """The credentials file dino up made for ``user`` of ``run``."""
+    return str(Path(runs_dir) / run / "secrets" / user)
+
+
 def browser_descendants(pid: int) -> list[psutil.Process]:
     """The Chromium and chromedriver processes under process ``pid``."""
     return [p for p in psutil.Process(pid).children(recursive=True)

@@ -29,7 +29,7 @@ def _replay_answering(session, keys: Keys):
 
 @pytest.fixture
 def sessions(router_endpoint):
-    router = dino("router", "--listen", router_endpoint)
+    router = dino("router", "--listen", router_endpoint, "--auth", "off")
     try:
         with open_client(router_endpoint) as replay_side, open_client(router_endpoint) as actor_side:
             yield replay_side, actor_side

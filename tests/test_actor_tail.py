@@ -11,7 +11,7 @@ from proto.transport import open_client
 
 def test_sigterm_delivers_the_last_partial_chunk(router_endpoint, tmp_path):
     keys = Keys("tail")
-    router = dino("router", "--listen", router_endpoint)
+    router = dino("router", "--listen", router_endpoint, "--auth", "off")
     replay = dino("replay", "--router", router_endpoint, "--run", "tail", "--runs-dir",
                   str(tmp_path), "--samples-per-insert", "0", "--snapshot-interval-s", "0")
     # Chunks of up to 1000 steps (an episode's end sends one early): the steps played since

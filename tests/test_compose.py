@@ -132,8 +132,11 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
     project = f"dinotest{os.getpid()}"
     env = {**engine, "DINO_PROJECT": project, "DINO_ROUTER_PORT": str(free_port()),
            "DINO_LOG_INTERVAL_S": "3", "DINO_MIN_SIZE": "300", "DINO_RESTART": "no",
-           "DINO_TORCH_INDEX": "", "DINO_ACTORS": "2", "COMPOSE_PARALLEL_LIMIT": "1"}
+           "DINO_TORCH_INDEX": "", "DINO_ACTORS": "2", "COMPOSE_PARALLEL_LIMIT": "1",
+           "DINO_SECRETS": str(tmp_path / "secrets")}
     transcript = tmp_path / "compose.log"
+    # The stack's credentials, as its README says, for the containers' user.
+    _run(["python3", "-m", "cli", "secrets", "--dir", env["DINO_SECRETS"], "--owner", "10001"])
 
     def compose(*args, check=True, timeout=300):
         return _run([tools / "docker-compose", "-f", COMPOSE_FILE, *args], env=env,
@@ -179,15 +182,32 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
         rows = wait_for(three_and_growing, timeout_s=180, every_s=2)
         assert rows, f"3 actors, env steps growing: {learner_lines()[-10:]}"
 
+        # kill -9 of an actor: podman starts the same container again, with the same hostname
+        # and pid, so the same actor id. Its chunks are a new stream, every one stored.
+        volume = Path(_run(["podman", "volume", "inspect", "--format", "{{.Mountpoint}}",
+                            f"{project}_runs"]).stdout.strip())
+        metrics = volume / "dino" / "metrics.jsonl"
+        victim = containers("actor")[0]
+        _run(["podman", "kill", "--signal", "KILL", victim])
+        _run(["podman", "start", victim])
+        restarted = time.monotonic()
+        before = json.loads(metrics.read_text().splitlines()[-1])
+
+        def stored_again():
+            row = json.loads(metrics.read_text().splitlines()[-1])
+            return row if (row["transitions"] > before["transitions"] + 500
+                           and row["updates"] > before["updates"]) else None
+        row = wait_for(stored_again, timeout_s=60, every_s=1)
+        assert row, f"no inserts after the actor came back: {metrics.read_text().splitlines()[-1]}"
+        assert time.monotonic() - restarted < 30 + 3  # the log's window
+        assert row["replay_duplicated_chunks"] == before["replay_duplicated_chunks"]
+
         for cid in compose("ps", "-q").stdout.split():
             health = _run(["podman", "healthcheck", "run", cid], check=False)
             assert health.returncode == 0, f"unhealthy container {cid}: {health.stdout}"
 
         compose("down", "--timeout", "15")
         assert not compose("ps", "-q", "-a").stdout.split(), "down left containers"
-        volume = Path(_run(["podman", "volume", "inspect", "--format", "{{.Mountpoint}}",
-                            f"{project}_runs"]).stdout.strip())
-        metrics = volume / "dino" / "metrics.jsonl"
         kept = metrics.read_text().splitlines()
         assert len(kept) >= 4 and json.loads(kept[-1])["env_steps"] > 0
 

@@ -58,3 +58,17 @@ def test_whole_loop_trains_delivers_weights_and_stops_cleanly(tmp_path, router_e
     assert "Logging error" not in out and "Traceback" not in out, out[-3000:]
     lines = re.findall(r"^.*learner INFO .*window \| env [\d.]+ steps/s.*$", out, re.M)
     assert len(lines) >= len(rows) - 1, "the learner log shows throughput every window"
+
+    # Authenticated by default: the run's credentials are private to its owner, and not one
+    # password reaches a log, a metric, run.json or a TensorBoard file.
+    secrets = tmp_path / "e2e" / "secrets"
+    assert secrets.stat().st_mode & 0o777 == 0o700
+    files = sorted(p for p in secrets.iterdir())
+    assert {p.name for p in files} >= {"users", "learner", "replay", "actor", "actor.actor-0"}
+    assert all(p.stat().st_mode & 0o777 == 0o600 for p in files)
+    passwords = [p.read_text().strip().split(":", 1)[1] for p in files if p.name != "users"]
+    written = [out.encode()] + [p.read_bytes() for p in (tmp_path / "e2e").rglob("*")
+                                if p.is_file() and secrets not in p.parents]
+    for password in passwords:
+        assert not any(password.encode() in blob for blob in written), "a password was written out"
+    assert "router listening on" in out and "users from" in out

@@ -12,7 +12,7 @@ import psutil
 import pytest
 import zenoh
 
-from conftest import browser_descendants, dino, still_running, wait_for
+from conftest import browser_descendants, credentials, dino, still_running, wait_for
 from proto.keys import Keys
 from proto.messages import ReplayStats, Weights, decode
 from proto.transport import open_client
@@ -73,11 +73,13 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
     try:
         assert wait_for(lambda: any(r["updates"] > 100 for r in run.rows()), 150, 1), \
             "the run did not train"
-        session = open_client(router_endpoint)
+        # What an observer may hear: the tokens and stats as the learner, weights as an actor.
+        session = open_client(router_endpoint, credentials=credentials(tmp_path, "faults", "learner"))
+        listener = open_client(router_endpoint, credentials=credentials(tmp_path, "faults", "actor"))
         session.liveliness().declare_subscriber(
             keys.all_alive("actor"),
             lambda s: tokens.append((time.monotonic(), str(s.kind), str(s.key_expr))))
-        session.declare_subscriber(
+        listener.declare_subscriber(
             keys.weights, lambda s: versions.append(decode(s.payload.to_bytes(), Weights).version))
         session.declare_subscriber(
             keys.replay_stats, lambda s: stats.append(decode(s.payload.to_bytes(), ReplayStats)))
@@ -145,6 +147,7 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         assert wait_for(lambda: run.rows()[-1]["env_steps"] > steps + 200, 15, 0.2)
         figures["chromium, playing again s"] = time.monotonic() - killed
         session.close()
+        listener.close()
     finally:
         out = run.stop()
         print("figures:", json.dumps({k: round(v, 2) for k, v in figures.items()}))

@@ -97,7 +97,7 @@ def test_hostile_payloads_on_every_key_while_training(tmp_path, router_endpoint)
     metrics = tmp_path / "fuzz" / "metrics.jsonl"
     up = dino("up", "--run", "fuzz", "--router", router_endpoint, "--runs-dir", str(tmp_path),
               "--preset", "paper", "--min-size", "300", "--log-interval-s", "1",
-              "--snapshot-interval-s", "0")
+              "--snapshot-interval-s", "0", "--auth", "off")  # every key open to the fuzzer
 
     def last():
         lines = metrics.read_text().splitlines() if metrics.exists() else []

@@ -30,7 +30,7 @@ def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
     learner_args = ["learner", *common, "--runs-dir", str(tmp_path), "--log-interval-s", "1",
                     "--weights-every", "10", "--checkpoint-every", "40"]
     metrics = tmp_path / run / "metrics.jsonl"
-    router = dino("router", "--listen", router_endpoint)
+    router = dino("router", "--listen", router_endpoint, "--auth", "off")
     replay = dino("replay", *common, "--min-size", "100")
     learner = dino(*learner_args, "--resume", "auto")  # nothing to resume yet: a new run
     try:
@@ -81,7 +81,7 @@ def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
     run = "per"
     common = ["--router", router_endpoint, "--run", run]
     metrics = tmp_path / run / "metrics.jsonl"
-    procs = [dino("router", "--listen", router_endpoint),
+    procs = [dino("router", "--listen", router_endpoint, "--auth", "off"),
              dino("replay", *common, "--min-size", "100", "--prioritized", "--alpha", "0.6",
                   "--samples-per-insert", "0", "--snapshot-interval-s", "0"),
              dino("learner", *common, "--runs-dir", str(tmp_path), "--log-interval-s", "1",

@@ -28,7 +28,7 @@ import json, os, signal, sys, threading
 from proto.keys import Keys
 from proto.messages import ReplayStats, decode
 from proto.transport import open_client
-run, router, out = sys.argv[1:4]
+run, router, out, credentials = sys.argv[1:5]
 stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: stop.set())
 def on_stats(sample):
@@ -36,7 +36,7 @@ def on_stats(sample):
     with open(out + ".part", "w") as f:
         json.dump({"inserted": msg.inserted, "actors": msg.actors}, f)
     os.replace(out + ".part", out)
-with open_client(router) as session:
+with open_client(router, credentials=credentials) as session:
     session.declare_subscriber(Keys(run).replay_stats, on_stats)
     stop.wait(600)
 """
@@ -132,18 +132,27 @@ def _rows(path):
 def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp_path):
     router = f"tcp/{HOST_A}:7447"
     common = ("--router", router, "--run", RUN)
+    # As the README's several machines: credentials made on host A, an actor's handed to B.
+    secrets = tmp_path / "runs" / RUN / "secrets"
+    subprocess.run([sys.executable, "-m", "cli", "secrets", "--runs-dir", str(tmp_path / "runs"),
+                    "--run", RUN, "--actor", "b-0", "--actor", "b-1"], check=True, cwd=ROOT)
     metrics = tmp_path / "runs" / RUN / "metrics.jsonl"
     stats = tmp_path / "replay-stats.json"
     procs = Procs(tmp_path)
     with Hosts() as hosts:
         try:
-            procs.start("router", hosts.a, "-m", "cli", "router", "--listen", router)
-            procs.start("replay", hosts.a, "-m", "cli", "replay", *common, "--min-size", "300")
+            procs.start("router", hosts.a, "-m", "cli", "router", "--listen", router, "--run", RUN,
+                        "--users", str(secrets / "users"))
+            procs.start("replay", hosts.a, "-m", "cli", "replay", *common, "--min-size", "300",
+                        "--credentials", str(secrets / "replay"))
             procs.start("learner", hosts.a, "-m", "cli", "learner", *common,
-                        "--runs-dir", str(tmp_path / "runs"), "--log-interval-s", "2")
-            procs.start("stats", hosts.a, "-c", STATS_WATCHER, RUN, router, str(stats))
+                        "--runs-dir", str(tmp_path / "runs"), "--log-interval-s", "2",
+                        "--credentials", str(secrets / "learner"))
+            procs.start("stats", hosts.a, "-c", STATS_WATCHER, RUN, router, str(stats),
+                        str(secrets / "learner"))
             for i in range(2):
-                procs.start(f"actor-{i}", hosts.b, "-m", "cli", "actor", *common, "--id", f"b-{i}")
+                procs.start(f"actor-{i}", hosts.b, "-m", "cli", "actor", *common, "--id", f"b-{i}",
+                            "--credentials", str(secrets / f"actor.b-{i}"))
 
             def crossed():
                 for name, proc in procs.procs:

@@ -21,7 +21,8 @@ def test_oversize_payloads_leave_no_lasting_memory(tmp_path, router_endpoint):
     keys = Keys("big")
     metrics = tmp_path / "big" / "metrics.jsonl"
     up = dino("up", "--run", "big", "--router", router_endpoint, "--runs-dir", str(tmp_path),
-              "--preset", "paper", "--capacity", "2000", "--min-size", "300", "--log-interval-s", "2")
+              "--preset", "paper", "--capacity", "2000", "--min-size", "300", "--log-interval-s", "2",
+              "--auth", "off")  # a router open to anyone: the worst case for memory
     try:
         def rows():
             text = metrics.read_text() if metrics.exists() else ""

@@ -120,7 +120,7 @@ def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
     run, keys = "snap", Keys("snap")
     args = ["replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),
             "--min-size", "10", "--samples-per-insert", "0"]
-    router = dino("router", "--listen", router_endpoint)
+    router = dino("router", "--listen", router_endpoint, "--auth", "off")
     replay = dino(*args, "--resume", "auto")  # nothing to resume yet: an empty replay
     try:
         with open_client(router_endpoint) as session:

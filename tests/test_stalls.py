@@ -6,7 +6,7 @@ import time
 import psutil
 import pytest
 
-from conftest import dino, wait_for
+from conftest import credentials, dino, wait_for
 from proto.keys import Keys
 from proto.messages import ActorStatus, decode
 from proto.transport import open_client
@@ -29,7 +29,7 @@ def test_a_stopped_actor_holds_up_no_one(tmp_path, router_endpoint):
     try:
         assert wait_for(lambda: metrics.exists() and any(
             json.loads(x)["updates"] > 100 for x in metrics.read_text().splitlines()), 150, 1)
-        with open_client(router_endpoint) as session:
+        with open_client(router_endpoint, credentials=credentials(tmp_path, "stall", "learner")) as session:
             def on_status(sample):
                 msg = decode(sample.payload.to_bytes(), ActorStatus)
                 progress[msg.actor].append((time.monotonic(), msg.env_steps))

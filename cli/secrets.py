@@ -1,0 +1,51 @@
+"""``dino secrets``: make (or complete) a run's credentials, for dino up's router or compose."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from proto.access import ROLES, SHARED_ACTOR, USERS, CredentialsError, actor_user, \
+    ensure_secrets, secrets_dir
+
+
+def main(argv: list[str]) -> int:
+    from .main import OneLineParser
+
+    parser = OneLineParser(prog="dino secrets", description=__doc__)
+    parser.add_argument("--run", default="dino", help="run id (default: dino)")
+    parser.add_argument("--runs-dir", default="runs", help="folder of runs/<run>/ (default: runs)")
+    parser.add_argument("--dir", default="", help="write here instead of <runs-dir>/<run>/secrets "
+                                                  "(compose reads docker/secrets)")
+    parser.add_argument("--actor", action="append", default=[], metavar="ID",
+                        help="also a credential for the actor of this id, limited to its own "
+                             "keys (repeat for more); restart the router to let it in")
+    parser.add_argument("--owner", default="", metavar="UID[:GID]",
+                        help="give the files to this user, the one the containers run as "
+                             "(10001 for docker/Dockerfile's images); needs root")
+    args = parser.parse_args(argv)
+    folder = Path(args.dir) if args.dir else secrets_dir(args.runs_dir, args.run)
+    try:
+        written = ensure_secrets(folder, args.actor)
+    except (CredentialsError, ValueError) as exc:
+        print(f"dino secrets: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"dino secrets: error: cannot write {folder} ({exc.strerror})", file=sys.stderr)
+        return 1
+    if args.owner:
+        uid, _, gid = args.owner.partition(":")
+        try:
+            for path in (folder, *folder.iterdir()):
+                os.chown(path, int(uid), int(gid or uid))
+        except (ValueError, OSError) as exc:
+            print(f"dino secrets: error: cannot give {folder} to {args.owner} ({exc})",
+                  file=sys.stderr)
+            return 1
+    users = sorted(p.name for p in folder.iterdir() if p.name != USERS and not p.name.endswith(".tmp"))
+    print(f"credentials in {folder} (mode 0600, one user:password each): {', '.join(users)}; "
+          f"new: {', '.join(p.name for p in written) or 'none'}")
+    print(f"the router reads {folder / USERS}; each service reads its own file "
+          f"({', '.join(ROLES[:2])}, {actor_user('<id>')} or {SHARED_ACTOR} for any actor)")
+    return 0

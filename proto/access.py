@@ -1,0 +1,161 @@
+"""Who may say what: a run's credentials, and the router's access control built from them.
+
+A run's credentials live in one folder (``runs/<run>/secrets/``, mode 0700), a file per
+user holding ``user:password`` (mode 0600), and ``users``, the router's list of them all.
+A user's name says its role:
+
+- ``learner`` and ``replay``: the one learner and the one replay of the run;
+- ``actor.<id>``: one actor, which may use only its own id's keys;
+- ``actor``: any actor of the run, for hosts whose ids are not known ahead (compose
+  replicas): it may use every actor id's keys, and nothing else.
+
+The router lets a user do only what its role's row in ``PERMISSIONS`` names, on the run's
+own keys; everything else, and every other run's keys, is denied.
+"""
+from __future__ import annotations
+
+import os
+import secrets as _secrets
+from pathlib import Path
+
+from .keys import Keys
+
+SECRETS = "secrets"  # runs/<run>/secrets
+USERS = "users"  # the router's file: every user of the run, one "user:password" a line
+SHARED_ACTOR = "actor"
+ROLES = ("learner", "replay", SHARED_ACTOR)
+
+
+class CredentialsError(ValueError):
+    pass
+
+
+def secrets_dir(runs_dir: str | Path, run: str) -> Path:
+    return Path(runs_dir) / run / SECRETS
+
+
+def actor_user(actor_id: str) -> str:
+    return f"{SHARED_ACTOR}.{actor_id}"
+
+
+def ensure_secrets(folder: Path, actor_ids: list[str] = ()) -> list[Path]:
+    """Make the credentials the run needs in ``folder``, keeping those already there.
+
+    Returns the files written. Passwords never leave these files.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    written = []
+    users = {}
+    for user in (*ROLES, *map(actor_user, actor_ids)):
+        path = folder / user
+        if not path.is_file():
+            _write_private(path, f"{user}:{_secrets.token_urlsafe(24)}\n")
+            written.append(path)
+        users[user] = read_credential(path)[1]
+    for path in folder.iterdir():  # actors added earlier by hand keep their credentials
+        if path.name not in users and path.name.startswith(SHARED_ACTOR + "."):
+            users[path.name] = read_credential(path)[1]
+    _write_private(folder / USERS, "".join(f"{u}:{p}\n" for u, p in sorted(users.items())))
+    return written
+
+
+def _write_private(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def read_credential(path: str | Path) -> tuple[str, str]:
+    """The (user, password) in a credentials file; CredentialsError names the fix."""
+    try:
+        text = Path(path).read_text().strip()
+    except OSError as exc:
+        raise CredentialsError(f"cannot read credentials {path} ({exc.strerror}); make them "
+                               f"with 'dino secrets --run RUN' (dino up does)") from None
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password or "\n" in text:
+        raise CredentialsError(f"credentials {path} must hold one line user:password")
+    return user, password
+
+
+def read_users(path: str | Path) -> list[str]:
+    """The user names in a router's users file."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as exc:
+        raise CredentialsError(f"cannot read the users file {path} ({exc.strerror}); make it "
+                               f"with 'dino secrets --run RUN', or run the router with "
+                               f"--auth off") from None
+    users = [line.partition(":")[0] for line in lines if line.strip()]
+    if not users or any(":" not in line for line in lines if line.strip()):
+        raise CredentialsError(f"users file {path} must hold user:password lines")
+    return users
+
+
+def _permissions(keys: Keys, actor: str | None) -> dict[str, dict[str, list[str]]]:
+    """Per role, per Zenoh message kind, the keys its services may send or declare.
+
+    ``actor`` is the one actor id an actor user may use; None: any.
+    """
+    own = ([keys.transitions(actor), keys.episodes(actor), keys.actor_status(actor),
+            keys.alive("actor", actor)] if actor is not None else
+           [keys.all_transitions, keys.all_episodes, keys.all_actor_status, keys.all_alive("actor")])
+    return {
+        "actor": {
+            "put": own[:3],
+            "query": [keys.credit, keys.weights_latest],
+            "declare_subscriber": [keys.weights, keys.progress],
+            "liveliness_token": own[3:],
+        },
+        "learner": {
+            "put": [keys.weights, keys.progress, keys.priorities],
+            "query": [keys.sample],
+            "declare_queryable": [keys.weights_latest],
+            "reply": [keys.weights_latest],
+            "declare_subscriber": [keys.all_episodes, keys.all_actor_status, keys.replay_stats],
+            "liveliness_token": [keys.all_alive("learner")],
+            "declare_liveliness_subscriber": [keys.all_alive("actor")],
+            "liveliness_query": [keys.all_alive("actor")],
+        },
+        "replay": {
+            "put": [keys.replay_stats],
+            "declare_queryable": [keys.sample, keys.credit],
+            "reply": [keys.sample, keys.credit],
+            "declare_subscriber": [keys.all_transitions, keys.priorities],
+            "liveliness_token": [keys.all_alive("replay")],
+        },
+    }
+
+
+# What the router may pass on to a run's own services: everything of the run. What each
+# sends is limited on the way in (ingress) above.
+_DELIVERED = ("put", "delete", "query", "reply", "declare_subscriber", "declare_queryable",
+              "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+
+
+def access_control(run: str, users: list[str]) -> dict:
+    """The router's ``access_control`` configuration for ``run`` and these users."""
+    keys = Keys(run)
+    rules = [{"id": "deliver", "permission": "allow", "flows": ["egress"],
+              "messages": list(_DELIVERED), "key_exprs": [f"{keys.prefix}/**"]}]
+    subjects = [{"id": "run", "usernames": list(users)}]
+    policies = [{"id": "deliver", "rules": ["deliver"], "subjects": ["run"]}]
+    for user in users:
+        role, _, actor = user.partition(".")
+        if role not in ROLES or (actor and role != SHARED_ACTOR):
+            continue  # a name of no role gets nothing
+        try:
+            allowed = _permissions(keys, actor or None)[role]
+        except ValueError:  # an actor id that cannot be a key
+            continue
+        for message, key_exprs in allowed.items():
+            rid = f"{user}:{message}"
+            rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
+                          "messages": [message], "key_exprs": key_exprs})
+            policies.append({"id": rid, "rules": [rid], "subjects": [f"user:{user}"]})
+        subjects.append({"id": f"user:{user}", "usernames": [user]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}

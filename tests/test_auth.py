@@ -1,0 +1,114 @@
+"""Authentication and access control on a real Zenoh router: only the run's own services get
+a session, and each may say only what its role may (proto/access.py)."""
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import zenoh
+
+from conftest import ROOT, dino
+from proto.access import USERS, actor_user, ensure_secrets
+from proto.keys import Keys
+from proto.transport import SessionRefused, open_client, router_config
+
+
+@pytest.fixture
+def secured(tmp_path, router_endpoint):
+    """A router for run "t" with actor a0's own credentials, in this process. Its own
+    subscriber on every key hears exactly what the access control let in."""
+    secrets = tmp_path / "secrets"
+    ensure_secrets(secrets, ["a0"])
+    heard: list[str] = []
+    lock = threading.Lock()
+
+    def on_any(sample):
+        with lock:
+            heard.append(str(sample.key_expr))
+
+    with zenoh.open(router_config(router_endpoint, "t", str(secrets / USERS))) as router:
+        router.declare_subscriber("**", on_any)
+        yield router_endpoint, secrets, heard
+
+
+def _session(endpoint, secrets, user):
+    return open_client(endpoint, timeout_s=10, credentials=str(secrets / user))
+
+
+def test_each_role_may_put_only_its_own_keys(secured):
+    endpoint, secrets, heard = secured
+    t, other = Keys("t"), Keys("other")
+    with _session(endpoint, secrets, actor_user("a0")) as a0, \
+            _session(endpoint, secrets, "actor") as shared, \
+            _session(endpoint, secrets, "learner") as learner, \
+            _session(endpoint, secrets, "replay") as replay:
+        allowed = [(a0, t.transitions("a0")), (a0, t.episodes("a0")), (a0, t.actor_status("a0")),
+                   (shared, t.transitions("c-7")), (learner, t.weights), (learner, t.progress),
+                   (learner, t.priorities), (replay, t.replay_stats)]
+        denied = [(a0, t.weights), (a0, t.progress), (a0, t.transitions("a1")),
+                  (a0, other.transitions("a0")), (shared, t.weights), (shared, other.transitions("c-7")),
+                  (learner, t.transitions("a0")), (replay, t.weights), (replay, other.replay_stats)]
+        for session, key in allowed + denied:
+            session.put(key, b"x")
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not set(k for _, k in allowed) <= set(heard):
+            time.sleep(0.05)
+        time.sleep(0.5)  # anything denied would have come by now too
+    assert set(heard) == {k for _, k in allowed}
+
+
+def test_only_the_replay_answers_its_queries(secured):
+    endpoint, secrets, _ = secured
+    t = Keys("t")
+    with _session(endpoint, secrets, actor_user("a0")) as a0, \
+            _session(endpoint, secrets, "actor") as forger, \
+            _session(endpoint, secrets, "replay") as replay, \
+            _session(endpoint, secrets, "learner") as learner:
+        forger.declare_queryable(t.sample, lambda q: q.reply(t.sample, b"forged"))
+        forger.declare_queryable(t.credit, lambda q: q.reply(t.credit, b"forged"))
+        replay.declare_queryable(t.sample, lambda q: q.reply(t.sample, b"replay"))
+        replay.declare_queryable(t.credit, lambda q: q.reply(t.credit, b"replay"))
+        tokens: list[str] = []
+        learner.liveliness().declare_subscriber(t.all_alive("actor"),
+                                                lambda s: tokens.append(str(s.key_expr)))
+        a0.liveliness().declare_token(t.alive("actor", "a0"))
+        a0.liveliness().declare_token(t.alive("actor", "a1"))  # not its own id
+        time.sleep(0.5)
+        samples = [r.ok.payload.to_bytes() for r in learner.get(t.sample, timeout=3) if r.ok]
+        credit = [r.ok.payload.to_bytes() for r in a0.get(t.credit, timeout=3) if r.ok]
+        asked = [r.ok.payload.to_bytes() for r in a0.get(t.sample, timeout=2) if r.ok]
+    # Only the replay answers; batches are the learner's to ask for.
+    assert samples == [b"replay"] and credit == [b"replay"] and asked == []
+    assert set(tokens) == {t.alive("actor", "a0")}
+
+
+def test_a_client_without_credentials_gets_no_session(secured):
+    endpoint, _, _ = secured
+    with pytest.raises(SessionRefused, match="refused a client without credentials"):
+        open_client(endpoint, timeout_s=20)
+
+
+def test_a_wrong_password_gets_one_line_and_exit_1(secured, tmp_path):
+    endpoint, secrets, _ = secured
+    wrong = tmp_path / "wrong"
+    wrong.write_text("learner:not-the-password\n")
+    started = time.monotonic()
+    out = subprocess.run([sys.executable, "-m", "cli", "replay", "--router", endpoint, "--run", "t",
+                          "--runs-dir", str(tmp_path / "runs"), "--credentials", str(wrong)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "refused the user in" in lines[0] and "--credentials" in lines[0], out.stderr
+    assert time.monotonic() - started < 30
+    assert "not-the-password" not in out.stdout + out.stderr
+
+
+def test_the_router_needs_its_users_file(tmp_path, router_endpoint):
+    """--auth on (the default) with no users file: one line naming both fixes."""
+    router = dino("router", "--listen", router_endpoint, "--run", "nothing-here",
+                  "--users", str(tmp_path / "users"))
+    out, _ = router.communicate(timeout=30)
+    assert router.returncode == 1
+    error = out.strip().splitlines()[-1]
+    assert "dino secrets" in error and "--auth off" in error, out
