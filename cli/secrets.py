@@ -1,13 +1,69 @@
 """``dino secrets``: make (or complete) a run's credentials, for dino up's router or compose."""
 from __future__ import annotations
 
-import argparse
+import ipaddress
 import os
+import socket
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-from proto.access import ROLES, SHARED_ACTOR, USERS, CredentialsError, actor_user, \
-    ensure_secrets, secrets_dir
+from proto.access import (CA, ROLES, ROUTER_CERT, SHARED_ACTOR, TLS, USERS, CredentialsError,
+                          actor_user, ensure_secrets, read_users, secrets_dir)
+
+DAYS = "3650"
+
+
+def _openssl(*args: str) -> None:
+    out = subprocess.run(["openssl", *args], capture_output=True, text=True)
+    if out.returncode != 0:
+        raise CredentialsError(f"openssl {args[0]} failed: {out.stderr.strip().splitlines()[-1:]}")
+
+
+def _certificate(tls: Path, name: str, usage: str, sans: list[str]) -> None:
+    """A P-256 key and a certificate of the run's CA, common name ``name``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        csr, ext = Path(tmp) / "csr", Path(tmp) / "ext"
+        ext.write_text(f"extendedKeyUsage={usage}\n"
+                       + (f"subjectAltName={','.join(sans)}\n" if sans else ""))
+        _openssl("req", "-new", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                 "-keyout", str(tls / f"{name}.key"), "-out", str(csr), "-subj", f"/CN={name}")
+        _openssl("x509", "-req", "-in", str(csr), "-CA", str(tls / CA), "-CAkey",
+                 str(tls / "ca.key"), "-CAcreateserial", "-days", DAYS, "-extfile", str(ext),
+                 "-out", str(tls / f"{name}.pem"))
+    os.chmod(tls / f"{name}.key", 0o600)
+
+
+def ensure_tls(folder: Path, hosts: list[str]) -> list[str]:
+    """The run's CA, the router's certificate for ``hosts`` and a client certificate per
+    user, keeping those already there; returns what was made."""
+    tls = folder / TLS
+    tls.mkdir(mode=0o700, exist_ok=True)
+    made = []
+    if not (tls / CA).is_file():
+        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                 "-keyout", str(tls / "ca.key"), "-out", str(tls / CA), "-days", DAYS,
+                 "-subj", f"/CN=dino {folder.resolve().parent.name} CA")
+        os.chmod(tls / "ca.key", 0o600)
+        made.append(CA)
+    if not (tls / f"{ROUTER_CERT}.pem").is_file():
+        sans = [f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts]
+        _certificate(tls, ROUTER_CERT, "serverAuth", sans)
+        made.append(ROUTER_CERT)
+    for user in read_users(folder / USERS):
+        if not (tls / f"{user}.pem").is_file():
+            _certificate(tls, user, "clientAuth", [])
+            made.append(user)
+    return made
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+        return True
+    except ValueError:
+        return False
 
 
 def main(argv: list[str]) -> int:
@@ -21,13 +77,22 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--actor", action="append", default=[], metavar="ID",
                         help="also a credential for the actor of this id, limited to its own "
                              "keys (repeat for more); restart the router to let it in")
+    parser.add_argument("--tls", action="store_true",
+                        help="also a CA and certificates, for tls/ endpoints (mutual TLS: each "
+                             "service shows its own certificate too); needs openssl")
+    parser.add_argument("--tls-host", action="append", default=[], metavar="HOST",
+                        help="a name or address clients reach the router by, for its "
+                             "certificate (default: localhost, 127.0.0.1 and this host's name)")
     parser.add_argument("--owner", default="", metavar="UID[:GID]",
                         help="give the files to this user, the one the containers run as "
                              "(10001 for docker/Dockerfile's images); needs root")
     args = parser.parse_args(argv)
     folder = Path(args.dir) if args.dir else secrets_dir(args.runs_dir, args.run)
     try:
-        written = ensure_secrets(folder, args.actor)
+        written = [p.name for p in ensure_secrets(folder, args.actor)]
+        if args.tls:
+            hosts = args.tls_host or ["localhost", "127.0.0.1", socket.gethostname()]
+            written += [f"{TLS}/{name}" for name in ensure_tls(folder, hosts)]
     except (CredentialsError, ValueError) as exc:
         print(f"dino secrets: error: {exc}", file=sys.stderr)
         return 1
@@ -37,15 +102,15 @@ def main(argv: list[str]) -> int:
     if args.owner:
         uid, _, gid = args.owner.partition(":")
         try:
-            for path in (folder, *folder.iterdir()):
+            for path in (folder, *folder.rglob("*")):
                 os.chown(path, int(uid), int(gid or uid))
         except (ValueError, OSError) as exc:
             print(f"dino secrets: error: cannot give {folder} to {args.owner} ({exc})",
                   file=sys.stderr)
             return 1
-    users = sorted(p.name for p in folder.iterdir() if p.name != USERS and not p.name.endswith(".tmp"))
+    users = read_users(folder / USERS)
     print(f"credentials in {folder} (mode 0600, one user:password each): {', '.join(users)}; "
-          f"new: {', '.join(p.name for p in written) or 'none'}")
+          f"new: {', '.join(written) or 'none'}")
     print(f"the router reads {folder / USERS}; each service reads its own file "
           f"({', '.join(ROLES[:2])}, {actor_user('<id>')} or {SHARED_ACTOR} for any actor)")
     return 0

@@ -28,6 +28,7 @@ from proto.transport import DEFAULT_ROUTER
 
 from .presets import PRESETS
 from .services import SERVICES
+from .secrets import ensure_tls
 from .settings import Option, add_options, options, to_flags
 
 log = logging.getLogger("up")
@@ -238,7 +239,10 @@ def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str
         return 1
     _record_run(up, services, argv, preset)
     if up.auth == "on":  # kept from session to session: a resumed run's remote actors stay in
-        ensure_secrets(secrets_dir(up.runs_dir, up.run), [f"actor-{i}" for i in range(up.actors)])
+        folder = secrets_dir(up.runs_dir, up.run)
+        ensure_secrets(folder, [f"actor-{i}" for i in range(up.actors)])
+        if up.router.startswith("tls/"):
+            ensure_tls(folder, ["localhost", up.router[4:].rpartition(":")[0].strip("[]")])
     children = [Child(name, name.split("-")[0], s) for name, s in services.items()]
     for child in children:
         child.start()

@@ -9,8 +9,12 @@ A user's name says its role:
 - ``actor``: any actor of the run, for hosts whose ids are not known ahead (compose
   replicas): it may use every actor id's keys, and nothing else.
 
-The router lets a user do only what its role's row in ``PERMISSIONS`` names, on the run's
+The router lets a user do only what its role's row in ``_permissions`` names, on the run's
 own keys; everything else, and every other run's keys, is denied.
+
+Over TLS (a ``tls/`` endpoint) the folder's ``tls/`` holds the run's CA (``ca.pem``), the
+router's certificate and each user's client certificate, whose common name is the user:
+a service then needs both its password and its certificate (``dino secrets --tls``).
 """
 from __future__ import annotations
 
@@ -24,6 +28,21 @@ SECRETS = "secrets"  # runs/<run>/secrets
 USERS = "users"  # the router's file: every user of the run, one "user:password" a line
 SHARED_ACTOR = "actor"
 ROLES = ("learner", "replay", SHARED_ACTOR)
+TLS = "tls"  # runs/<run>/secrets/tls: ca.pem, router.pem/.key, <user>.pem/.key
+CA = "ca.pem"
+ROUTER_CERT = "router"
+
+
+def tls_files(folder: Path, name: str) -> dict[str, str]:
+    """The CA, certificate and key of ``name`` (a user, or the router) in a secrets folder;
+    CredentialsError where one is missing."""
+    tls = Path(folder) / TLS
+    files = {"ca": tls / CA, "cert": tls / f"{name}.pem", "key": tls / f"{name}.key"}
+    for path in files.values():
+        if not path.is_file():
+            raise CredentialsError(f"no {path} for a tls/ endpoint; make the run's certificates "
+                                   f"with 'dino secrets --tls', or use a tcp/ endpoint")
+    return {k: str(v) for k, v in files.items()}
 
 
 class CredentialsError(ValueError):
@@ -136,8 +155,9 @@ _DELIVERED = ("put", "delete", "query", "reply", "declare_subscriber", "declare_
               "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 
 
-def access_control(run: str, users: list[str]) -> dict:
-    """The router's ``access_control`` configuration for ``run`` and these users."""
+def access_control(run: str, users: list[str], tls: bool = False) -> dict:
+    """The router's ``access_control`` configuration for ``run`` and these users; with
+    ``tls`` a user must also present the client certificate of its name."""
     keys = Keys(run)
     rules = [{"id": "deliver", "permission": "allow", "flows": ["egress"],
               "messages": list(_DELIVERED), "key_exprs": [f"{keys.prefix}/**"]}]
@@ -156,6 +176,7 @@ def access_control(run: str, users: list[str]) -> dict:
             rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
                           "messages": [message], "key_exprs": key_exprs})
             policies.append({"id": rid, "rules": [rid], "subjects": [f"user:{user}"]})
-        subjects.append({"id": f"user:{user}", "usernames": [user]})
+        subjects.append({"id": f"user:{user}", "usernames": [user],
+                         **({"cert_common_names": [user]} if tls else {})})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

@@ -10,11 +10,13 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Literal
 
 import zenoh
 
-from .access import USERS, access_control, read_credential, read_users, secrets_dir
+from .access import (ROUTER_CERT, USERS, access_control, read_credential, read_users, secrets_dir,
+                     tls_files)
 from .messages import MAX_PAYLOAD, WireError, decode
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -43,10 +45,20 @@ def router_config(listen: str, run: str | None = None, users: str | None = None)
     each limited to its role's keys of ``run`` (proto/access.py)."""
     c = _base_config("router")
     c.insert_json5("listen/endpoints", json.dumps([listen]))
+    tls = listen.startswith("tls/")
     if users is not None:
         c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
-        c.insert_json5("access_control", json.dumps(access_control(run, read_users(users))))
+        c.insert_json5("access_control", json.dumps(access_control(run, read_users(users), tls)))
+        if tls:  # mutual TLS: clients show a certificate of the run's CA
+            files = tls_files(Path(users).parent, ROUTER_CERT)
+            _insert(c, "transport/link/tls", root_ca_certificate=files["ca"], enable_mtls=True,
+                    listen_certificate=files["cert"], listen_private_key=files["key"])
     return c
+
+
+def _insert(c: zenoh.Config, prefix: str, **values) -> None:
+    for key, value in values.items():
+        c.insert_json5(f"{prefix}/{key}", json.dumps(value))
 
 
 def client_config(router: str, wait_for_router: bool = True,
@@ -55,8 +67,11 @@ def client_config(router: str, wait_for_router: bool = True,
     c = _base_config("client")
     if credentials:
         user, password = read_credential(credentials)
-        c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-        c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+        _insert(c, "transport/auth/usrpwd", user=user, password=password)
+        if router.startswith("tls/"):  # the user's certificate, beside its credentials
+            files = tls_files(Path(credentials).parent, user)
+            _insert(c, "transport/link/tls", root_ca_certificate=files["ca"], enable_mtls=True,
+                    connect_certificate=files["cert"], connect_private_key=files["key"])
     c.insert_json5("connect/endpoints", json.dumps([router]))
     # Wait for the router instead of failing at once, and retry fast once it is gone.
     c.insert_json5("connect/timeout_ms", "-1" if wait_for_router else "3000")

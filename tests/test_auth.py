@@ -1,5 +1,6 @@
 """Authentication and access control on a real Zenoh router: only the run's own services get
 a session, and each may say only what its role may (proto/access.py)."""
+import json
 import subprocess
 import sys
 import threading
@@ -8,10 +9,10 @@ import time
 import pytest
 import zenoh
 
-from conftest import ROOT, dino
-from proto.access import USERS, actor_user, ensure_secrets
+from conftest import ROOT, dino, free_port
+from proto.access import USERS, CredentialsError, actor_user, ensure_secrets
 from proto.keys import Keys
-from proto.transport import SessionRefused, open_client, router_config
+from proto.transport import SessionRefused, client_config, open_client, router_config
 
 
 @pytest.fixture
@@ -112,3 +113,45 @@ def test_the_router_needs_its_users_file(tmp_path, router_endpoint):
     assert router.returncode == 1
     error = out.strip().splitlines()[-1]
     assert "dino secrets" in error and "--auth off" in error, out
+
+
+def test_mutual_tls_needs_the_users_own_certificate(tmp_path):
+    """dino secrets --tls; a tls/ endpoint: the password alone is not enough, and a
+    certificate of another user gets the right password nowhere."""
+    out = subprocess.run([sys.executable, "-m", "cli", "secrets", "--runs-dir", str(tmp_path),
+                          "--run", "t", "--tls", "--actor", "a0"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    secrets = tmp_path / "t" / "secrets"
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    heard: list[str] = []
+    t = Keys("t")
+    with zenoh.open(router_config(endpoint, "t", str(secrets / USERS))) as router:
+        router.declare_subscriber("**", lambda s: heard.append(str(s.key_expr)))
+        with _session(endpoint, secrets, actor_user("a0")) as a0:
+            a0.put(t.transitions("a0"), b"x")
+            deadline = time.monotonic() + 5
+            while not heard and time.monotonic() < deadline:
+                time.sleep(0.05)
+        # The learner's password beside actor a0's certificate.
+        (tmp_path / "mixed" / "tls").mkdir(parents=True)
+        (tmp_path / "mixed" / "learner").write_text((secrets / "learner").read_text())
+        for name, source in (("ca.pem", "ca.pem"), ("learner.pem", "actor.a0.pem"),
+                             ("learner.key", "actor.a0.key")):
+            (tmp_path / "mixed" / "tls" / name).write_bytes((secrets / "tls" / source).read_bytes())
+        with _session(endpoint, tmp_path / "mixed", "learner") as forger:
+            forger.put(t.weights, b"forged")
+            time.sleep(1)
+        # A service without its certificate is told how to make one...
+        (tmp_path / "nocert").mkdir()
+        (tmp_path / "nocert" / "learner").write_text((secrets / "learner").read_text())
+        with pytest.raises(CredentialsError, match="dino secrets --tls"):
+            _session(endpoint, tmp_path / "nocert", "learner")
+        # ... and a client that trusts the run's CA but shows no certificate gets no session.
+        config = client_config(endpoint, wait_for_router=False)
+        config.insert_json5("transport/link/tls/root_ca_certificate",
+                            json.dumps(str(secrets / "tls" / "ca.pem")))
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(config)
+    assert heard == [t.transitions("a0")]
