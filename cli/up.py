@@ -22,7 +22,7 @@ from pathlib import Path
 
 from typing import Literal
 
-from proto.access import USERS, actor_user, ensure_secrets, secrets_dir
+from proto.access import USERS, CredentialsError, actor_user, ensure_secrets, secrets_dir
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
 
@@ -240,9 +240,14 @@ def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str
     _record_run(up, services, argv, preset)
     if up.auth == "on":  # kept from session to session: a resumed run's remote actors stay in
         folder = secrets_dir(up.runs_dir, up.run)
-        ensure_secrets(folder, [f"actor-{i}" for i in range(up.actors)])
-        if up.router.startswith("tls/"):
-            ensure_tls(folder, ["localhost", up.router[4:].rpartition(":")[0].strip("[]")])
+        try:
+            ensure_secrets(folder, [f"actor-{i}" for i in range(up.actors)])
+            if up.router.startswith("tls/"):
+                ensure_tls(folder, ["localhost", up.router[4:].rpartition(":")[0].strip("[]")])
+        except (CredentialsError, OSError) as exc:
+            print(f"dino up: error: cannot make the run's credentials in {folder}: {exc}",
+                  file=sys.stderr)
+            return 1
     children = [Child(name, name.split("-")[0], s) for name, s in services.items()]
     for child in children:
         child.start()
