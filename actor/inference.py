@@ -1,4 +1,5 @@
-"""The actor's forward pass: ``proto.network.QNetwork`` for one observation, in numpy.
+"""The actor's forward pass: ``proto.network.QNetwork`` for one observation, in numpy
+(so that an actor never imports torch: it starts seconds sooner).
 
 An actor scores one stack at a time, between two browser round trips, on one core. At
 batch 1 torch's per-operator cost and its small-matrix kernels dominate; the same layers as
@@ -10,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 
+from proto.architecture import CONVS, DENSE
 from proto.messages import FRAME_H, FRAME_W, STACK
-from proto.network import QNetwork
 
-_S1 = 4  # the first convolution's stride; its kernel is 2 * _S1
+_S1 = CONVS[0][2]  # the first convolution's stride; its kernel is 2 * _S1
+assert CONVS[0][1] == 2 * _S1, "the first layer is computed as four kernels of its stride"
 
 
 def _patches(h: np.ndarray, k: int, s: int) -> np.ndarray:
@@ -25,11 +27,11 @@ def _patches(h: np.ndarray, k: int, s: int) -> np.ndarray:
 
 
 class GreedyQ:
-    """Q-values of one uint8 stack (4, 80, 80) from a QNetwork's parameters."""
+    """Q-values of one uint8 stack (4, 80, 80) from a QNetwork's parameters, by their
+    state_dict names (``proto.architecture.parameter_shapes``)."""
 
-    def __init__(self, net: QNetwork) -> None:
-        p = {k: v.detach().to("cpu").float().numpy() for k, v in net.state_dict().items()}
-        self.n_actions, self.arch = net.n_actions, net.arch
+    def __init__(self, p: dict[str, np.ndarray]) -> None:
+        dueling = "value.weight" in p
         w1 = p["features.0.weight"] / 255.0  # the input's scaling, folded in
         out1, _, k1, _ = w1.shape
         # An 8x8 kernel at stride 4 is the sum of four 4x4 kernels, each applied to the
@@ -40,15 +42,16 @@ class GreedyQ:
             .reshape(4 * out1, STACK * _S1 * _S1))
         self._b1 = p["features.0.bias"][:, None, None]
         self._w2, self._b2 = p["features.2.weight"], p["features.2.bias"][:, None]
-        self._k2, self._s2 = self._w2.shape[-1], net.features[2].stride[0]
+        self._k2, self._s2 = self._w2.shape[-1], CONVS[1][2]
         self._w2 = self._w2.reshape(self._w2.shape[0], -1)
         self._w3, self._b3 = p["features.4.weight"], p["features.4.bias"][:, None]
         self._k3 = self._w3.shape[-1]
         self._w3 = self._w3.reshape(self._w3.shape[0], -1)
-        self._wd, self._bd = np.ascontiguousarray(p["features.7.weight"].T), p["features.7.bias"]
+        self._wd = np.ascontiguousarray(p[f"{DENSE}.weight"].T)
+        self._bd = p[f"{DENSE}.bias"]
         self._wh, self._bh = np.ascontiguousarray(p["head.weight"].T), p["head.bias"]
-        self._wv = np.ascontiguousarray(p["value.weight"].T) if net.dueling else None
-        self._bv = p["value.bias"] if net.dueling else None
+        self._wv = np.ascontiguousarray(p["value.weight"].T) if dueling else None
+        self._bv = p["value.bias"] if dueling else None
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         nb = FRAME_H // _S1
@@ -65,7 +68,7 @@ class GreedyQ:
         h = self._w2 @ _patches(h, self._k2, self._s2) + self._b2
         np.maximum(h, 0, out=h)
         side = int(round(h.shape[1] ** 0.5))
-        h = self._w3 @ _patches(h.reshape(-1, side, side), self._k3, 1) + self._b3
+        h = self._w3 @ _patches(h.reshape(-1, side, side), self._k3, CONVS[2][2]) + self._b3
         np.maximum(h, 0, out=h)
         h = h.reshape(-1) @ self._wd + self._bd
         np.maximum(h, 0, out=h)

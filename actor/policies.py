@@ -107,18 +107,16 @@ class QNetworkPolicy(Policy):
     """
 
     def __init__(self, path: str | Path) -> None:
+        from proto.architecture import arrays, parse_architecture
         from proto.messages import Weights, decode
-        from proto.network import QNetwork, load_weights
 
         from .inference import GreedyQ
 
         path = Path(path)
         file = path / WEIGHTS_FILE if path.is_dir() else path
         msg = decode(file.read_bytes(), Weights)
-        net = QNetwork.for_arch(msg.arch)
-        load_weights(net, msg)
-        self.greedy = GreedyQ(net)
-        self.n_actions = net.n_actions
+        self.greedy = GreedyQ(arrays(msg))
+        self.n_actions = parse_architecture(msg.arch)[0]
         self.version = msg.version
         self.name = f"{file} (v{msg.version})"
 

@@ -8,12 +8,11 @@ import threading
 import zlib
 
 import numpy as np
-import torch
 import zenoh
 
 from proto.keys import Keys
 from proto.messages import ActorStatus, Episode, Progress, WireError, Weights, decode, encode
-from proto.network import QNetwork, WeightsMismatch, architecture_id, load_weights
+from proto.architecture import WeightsMismatch, architecture_id, arrays, initial_parameters
 from proto.transport import (Rejections, defended, open_client, release_free_memory,
                              reliable_publisher, status_publisher)
 
@@ -33,8 +32,10 @@ class EpsilonGreedy:
     """
 
     def __init__(self, n_actions: int, epsilon: float, rng: np.random.Generator) -> None:
-        self.net = QNetwork(n_actions).eval()  # random until the first weights arrive
-        self.greedy = GreedyQ(self.net)
+        self.n_actions = n_actions
+        self.arch = architecture_id(n_actions)
+        self.params = initial_parameters(n_actions, False, rng)  # until the first weights come
+        self.greedy = GreedyQ(self.params)
         self.archs = {architecture_id(n_actions, dueling) for dueling in (False, True)}
         self.version = 0
         self.epsilon = epsilon
@@ -60,16 +61,16 @@ class EpsilonGreedy:
             msg, self._pending = self._pending, None
         if msg is not None:
             try:
-                net = self.net if msg.arch == self.net.arch else QNetwork.for_arch(msg.arch)
-                load_weights(net, msg)
+                params = arrays(msg)
             except WeightsMismatch as exc:
                 self.rejections.add("wrong_arch", str(exc))
                 return
-            self.net, self.greedy, self.version = net, GreedyQ(net), msg.version
+            self.params, self.arch, self.version = params, msg.arch, msg.version
+            self.greedy = GreedyQ(params)
 
     def act(self, obs: np.ndarray) -> int:
         if self.rng.random() < self.epsilon:
-            return int(self.rng.integers(self.net.n_actions))
+            return int(self.rng.integers(self.n_actions))
         return self.greedy(obs)
 
 
@@ -83,7 +84,6 @@ def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> 
 
 
 def run(settings: ActorSettings, stop: threading.Event) -> None:
-    torch.set_num_threads(1)
     actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
     keys = Keys(settings.run)
     seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)

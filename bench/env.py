@@ -131,6 +131,7 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
     from actor.env import ChromeDinoEnv
     from actor.service import EpsilonGreedy
     from proto.keys import Keys
+    from proto.network import QNetwork
     from proto.transport import open_client
 
     torch.set_num_threads(1)
@@ -149,12 +150,13 @@ def actor_loop_steps_per_s(rounds: int, seconds: float, chunk_steps: int = 32) -
         if not ready.wait(timeout=60):
             raise RuntimeError("the subscriber did not connect to the router")
         policy = EpsilonGreedy(2, 0.05, np.random.default_rng(0))
+        net = QNetwork(2).eval()  # the same layers in torch
 
         def torch_forward(obs: np.ndarray) -> int:
             if policy.rng.random() < policy.epsilon:
                 return int(policy.rng.integers(2))
             with torch.no_grad():
-                return int(policy.net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
+                return int(net(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
 
         choosers = {"actor": policy.act, "torch_forward": torch_forward}
         with open_client(router) as session:

@@ -15,7 +15,11 @@ class _Sample:
 
 
 def _params(net):
-    return [p.detach().clone() for p in net.parameters()]
+    return {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
 def test_switches_to_newer_versions_only():
@@ -26,15 +30,15 @@ def test_switches_to_newer_versions_only():
     policy.offer(to_weights(v1, 1))  # older than what is pending: ignored
     policy.refresh()
     assert policy.version == 2
-    assert all(torch.equal(a, b) for a, b in zip(_params(policy.net), _params(v2)))
+    assert _same(policy.params, _params(v2))
     policy.offer(to_weights(v1, 2))  # same version again: ignored
     policy.refresh()
-    assert all(torch.equal(a, b) for a, b in zip(_params(policy.net), _params(v2)))
+    assert _same(policy.params, _params(v2))
 
 
 def test_rejects_other_architectures_and_corrupt_payloads():
     policy = EpsilonGreedy(2, 0.0, np.random.default_rng(0))
-    before = _params(policy.net)
+    before = {k: v.copy() for k, v in policy.params.items()}
     handle = defended(Weights, policy.offer, policy.rejections)
     handle(_Sample(encode(to_weights(QNetwork(3), 5))))
     corrupt = bytearray(encode(to_weights(QNetwork(2), 6)))
@@ -43,7 +47,7 @@ def test_rejects_other_architectures_and_corrupt_payloads():
     handle(_Sample(b"\x00garbage"))
     policy.refresh()
     assert policy.version == 0
-    assert all(torch.equal(a, b) for a, b in zip(_params(policy.net), before))
+    assert _same(policy.params, before)
     counts = policy.rejections.snapshot()
     assert counts.get("wrong_arch") == 1
     assert sum(counts.values()) == 3
@@ -64,7 +68,7 @@ def test_follows_a_dueling_network_and_acts_greedily_in_it():
     dueling = QNetwork(3, dueling=True).eval()
     policy.offer(to_weights(dueling, 4))
     policy.refresh()
-    assert (policy.version, policy.net.arch) == (4, dueling.arch)
+    assert (policy.version, policy.arch) == (4, dueling.arch)
     stacks = np.random.default_rng(3).integers(0, 256, (20, 4, 80, 80), dtype=np.uint8)
     with torch.no_grad():
         expected = dueling(torch.from_numpy(stacks)).argmax(dim=1).tolist()

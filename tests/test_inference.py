@@ -7,6 +7,10 @@ from actor.inference import GreedyQ
 from proto.network import QNetwork, WeightsMismatch, architecture_id
 
 
+def _arrays(net):
+    return {k: v.numpy() for k, v in net.state_dict().items()}
+
+
 def _stacks(rng, n):
     binary = rng.integers(0, 2, (n, 4, 80, 80), dtype=np.uint8) * 255
     grey = rng.integers(0, 256, (n, 4, 80, 80), dtype=np.uint8)
@@ -21,7 +25,7 @@ def test_equals_torch(n_actions, dueling):
     with torch.no_grad():  # biases away from zero, so every layer's bias is exercised
         for p in net.parameters():
             p.add_(0.05 * torch.randn_like(p))
-    greedy = GreedyQ(net)
+    greedy = GreedyQ(_arrays(net))
     stacks = _stacks(np.random.default_rng(0), 8)
     with torch.no_grad():
         expected = net(torch.from_numpy(stacks)).numpy()
@@ -35,7 +39,8 @@ def test_takes_a_non_contiguous_stack():
     net = QNetwork(2).eval()
     stack = _stacks(np.random.default_rng(1), 1)[1]
     view = np.asfortranarray(stack)
-    np.testing.assert_allclose(GreedyQ(net).q_values(view), GreedyQ(net).q_values(stack))
+    greedy = GreedyQ(_arrays(net))
+    np.testing.assert_allclose(greedy.q_values(view), greedy.q_values(stack))
 
 
 @pytest.mark.parametrize("n_actions", [2, 3])

@@ -2,8 +2,25 @@ import numpy as np
 import pytest
 import torch
 
+from proto.architecture import arrays, initial_parameters, parameter_shapes
 from proto.messages import Weights, decode, encode
 from proto.network import QNetwork, WeightsMismatch, load_weights, to_weights
+
+
+@pytest.mark.parametrize("n_actions", [2, 3])
+@pytest.mark.parametrize("dueling", [False, True])
+def test_the_torch_free_layers_are_the_modules(n_actions, dueling):
+    """proto.architecture (what an actor uses) names and shapes QNetwork's parameters."""
+    net = QNetwork(n_actions, dueling)
+    shapes = {k: tuple(v.shape) for k, v in net.state_dict().items()}
+    assert parameter_shapes(n_actions, dueling) == shapes
+    got = arrays(to_weights(net, 1))
+    assert all(np.array_equal(got[k], v.numpy()) for k, v in net.state_dict().items())
+    start = initial_parameters(n_actions, dueling, np.random.default_rng(0))
+    assert {k: v.shape for k, v in start.items()} == shapes
+    # As torch starts a layer: uniform within 1/sqrt(fan in).
+    bound = 1 / np.sqrt(4 * 8 * 8)
+    assert 0.9 * bound < np.abs(start["features.0.weight"]).max() <= bound
 
 
 @pytest.mark.parametrize("n_actions", [2, 3])
