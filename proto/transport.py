@@ -186,6 +186,10 @@ def release_free_memory() -> None:
 
 try:
     _LIBC = ctypes.CDLL("libc.so.6")
+    # Two heap arenas, not one per thread: a payload that Zenoh's threads reassemble would
+    # otherwise leave a thread's own arena holding pages that malloc_trim cannot return
+    # whole. Set here, before the process opens a session and so before its threads start.
+    _LIBC.mallopt(-8, 2)  # M_ARENA_MAX
 except OSError:  # not glibc
     _LIBC = None
 

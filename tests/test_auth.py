@@ -86,8 +86,10 @@ def test_only_the_replay_answers_its_queries(secured):
 
 def test_a_client_without_credentials_gets_no_session(secured):
     endpoint, _, _ = secured
+    started = time.monotonic()
     with pytest.raises(SessionRefused, match="refused a client without credentials"):
         open_client(endpoint, timeout_s=20)
+    print(f"figures: refused after {time.monotonic() - started:.1f} s")
 
 
 def test_a_wrong_password_gets_one_line_and_exit_1(secured, tmp_path):
@@ -101,7 +103,9 @@ def test_a_wrong_password_gets_one_line_and_exit_1(secured, tmp_path):
     assert out.returncode == 1
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "refused the user in" in lines[0] and "--credentials" in lines[0], out.stderr
-    assert time.monotonic() - started < 30
+    took = time.monotonic() - started
+    print(f"figures: the replay exited 1 after {took:.1f} s: {lines[0]}")
+    assert took < 30
     assert "not-the-password" not in out.stdout + out.stderr
 
 
