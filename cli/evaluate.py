@@ -1,9 +1,12 @@
 """``dino eval``: play N seeded episodes with a policy and report the game's scores.
 
     dino eval --policy scripted|random|always-jump|best|CHECKPOINT --episodes N --seed S
-              [--max-steps 10000] [--n-actions 2|3] [--record run.gif|run.mp4] [--out eval.json]
+              [--max-steps 10000] [--n-actions 2|3] [--workers W] [--record run.gif|run.mp4]
+              [--out eval.json]
 
-Prints one line per episode, then mean, std and max of the score and of the episode
+Episode i is played from seed S + i, so that any episode can be played again alone
+(``--seed S+i --episodes 1``) and W browsers can share the episodes. Prints one line per
+episode, then mean, std and max of the score and of the episode
 length (agent steps), and a final JSON line with the same figures; ``--out`` also writes
 them to a file, with each episode's score, length, speed and obstacle at its end. A
 progress bar goes to stderr while it runs. ``--record`` writes one episode
@@ -17,6 +20,7 @@ import dataclasses
 import json
 import logging
 import math
+import signal
 import sys
 import time
 from collections import deque
@@ -129,14 +133,14 @@ class ProgressBar:
             sys.stderr.flush()
 
 
-def run_episodes(env: ChromeDinoEnv, policy: Policy, episodes: int, seed: int,
+def run_episodes(env: ChromeDinoEnv, policy: Policy, episodes, seed: int,
                  recorder: Recorder | None = None, record_episode: int = 0,
                  progress: ProgressBar | None = None, on_episode=None) -> list[EpisodeResult]:
-    """Play ``episodes`` episodes; the first reset is seeded with ``seed``."""
+    """Play the episodes numbered ``episodes`` (an iterable), episode i from seed + i."""
     results = []
-    for ep in range(episodes):
+    for done, ep in enumerate(episodes):
         start = time.perf_counter()
-        obs, info = env.reset(seed=seed if ep == 0 else None)
+        obs, info = env.reset(seed=seed + ep)
         policy.reset()
         recording = recorder is not None and ep == record_episode
         if recording:
@@ -148,7 +152,7 @@ def run_episodes(env: ChromeDinoEnv, policy: Policy, episodes: int, seed: int,
             if recording:
                 recorder.add(env.render())
             if progress is not None:
-                progress.show(ep, steps, info["score"])
+                progress.show(done, steps, info["score"])
         result = EpisodeResult(ep, int(info["score"]), steps, int(info.get("frame", 0)),
                                bool(truncated), round(time.perf_counter() - start, 3),
                                round(float(info.get("speed", 0.0)), 3),
@@ -157,8 +161,56 @@ def run_episodes(env: ChromeDinoEnv, policy: Policy, episodes: int, seed: int,
         if on_episode is not None:
             on_episode(result)
         if progress is not None:
-            progress.show(ep + 1, 0, 0, force=True)
+            progress.show(done + 1, 0, 0, force=True)
     return results
+
+
+def _worker(settings: dict, policy_spec: str, n_actions: int, seed: int, todo, done) -> None:
+    """One of --workers processes: its own browser and policy, episodes from a queue."""
+    def episodes():
+        while (ep := todo.get()) is not None:
+            yield ep
+
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))  # and close the browser on the way
+    policy = make_policy(policy_spec, n_actions, seed)
+    env = ChromeDinoEnv(**settings)
+    try:
+        run_episodes(env, policy, episodes(), seed, on_episode=done.put)
+    except (BrowserMissing, BrowserDied) as exc:
+        done.put(exc)
+    finally:
+        env.close()
+
+
+def run_in_parallel(workers: int, settings: dict, policy_spec: str, n_actions: int,
+                    episodes: int, seed: int, on_episode) -> list[EpisodeResult]:
+    """The episodes shared out among ``workers`` processes, one browser each."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    todo, done = ctx.Queue(), ctx.Queue()
+    for ep in range(episodes):
+        todo.put(ep)
+    for _ in range(workers):
+        todo.put(None)
+    procs = [ctx.Process(target=_worker, args=(settings, policy_spec, n_actions, seed, todo, done),
+                         daemon=True) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    results = []
+    try:
+        while len(results) < episodes:
+            got = done.get()
+            if isinstance(got, Exception):
+                raise got
+            results.append(got)
+            on_episode(got)
+    finally:
+        for p in procs:
+            if len(results) < episodes:  # stopped early: the others need not finish
+                p.terminate()
+            p.join(timeout=30)
+    return sorted(results, key=lambda r: r.episode)
 
 
 def summarize(results: list[EpisodeResult]) -> dict:
@@ -183,12 +235,16 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"{', '.join(BASELINES)}, best (the shipped agent), or a checkpoint: a "
                         f"Weights file or a folder holding {WEIGHTS_FILE} (default: scripted)")
     p.add_argument("--episodes", type=int, default=10, help="episodes to play (default: 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first reset (default: 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="episode i is played from seed S + i (default: 0)")
     p.add_argument("--max-steps", type=int, default=10_000,
                    help="truncate an episode after this many steps; 0: no cap (default: 10000)")
     p.add_argument("--frame-skip", type=int, default=4, help="game frames per action (default: 4)")
     p.add_argument("--n-actions", type=int, choices=(2, 3), default=None,
                    help="2 (noop, jump) or 3 (+ duck); default: the checkpoint's, else 2")
+    p.add_argument("--workers", type=int, default=1,
+                   help="browsers playing the episodes at once, a process each; about one per "
+                        "core (default: 1)")
     p.add_argument("--transport", choices=TRANSPORTS, default="websocket")
     p.add_argument("--clock", choices=CLOCKS, default="stepped")
     p.add_argument("--record", metavar="PATH", default=None,
@@ -210,10 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--max-steps must be >= 0 and --frame-skip >= 1")
     if args.record and not 0 <= args.record_episode < args.episodes:
         parser.error("--record-episode must name one of the episodes played")
+    if args.workers < 1 or (args.record and args.workers > 1):
+        parser.error("--workers must be 1 or more, and 1 with --record")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        import torch
-        torch.set_num_threads(1)
         n_actions = args.n_actions or 2
         policy = make_policy(args.policy, n_actions, args.seed)
         if policy.n_actions is not None:
@@ -225,23 +281,36 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"dino eval: error: {exc}", file=sys.stderr)
         return 2
-    env = ChromeDinoEnv(frame_skip=args.frame_skip, n_actions=n_actions,
-                        max_steps=args.max_steps or None, transport=args.transport,
-                        clock=args.clock, render_mode="rgb_array" if args.record else None)
+    settings = dict(frame_skip=args.frame_skip, n_actions=n_actions,
+                    max_steps=args.max_steps or None, transport=args.transport, clock=args.clock)
+    env = None
     try:
-        env.browser  # noqa: B018 - launch it now, so that episode times are play alone
-        print(f"policy {policy.name}, {args.episodes} episode(s) from seed {args.seed}, "
-              f"K={args.frame_skip}, {n_actions} actions, cap {args.max_steps or 'none'} steps, "
-              f"{args.clock} clock over {args.transport}", flush=True)
+        if args.workers == 1:
+            env = ChromeDinoEnv(**settings, render_mode="rgb_array" if args.record else None)
+            env.browser  # noqa: B018 - launch it now, so that episode times are play alone
+        print(f"policy {policy.name}, {args.episodes} episode(s) from seed {args.seed} "
+              f"(episode i from seed {args.seed} + i), K={args.frame_skip}, {n_actions} actions, "
+              f"cap {args.max_steps or 'none'} steps, {args.clock} clock over {args.transport}, "
+              f"{args.workers} browser(s)", flush=True)
         progress = ProgressBar(args.episodes, enabled=False if args.no_progress else None)
+        finished = []
 
         def report(r: EpisodeResult) -> None:
+            finished.append(r)
             progress.clear()
             print(f"episode {r.episode}: score {r.score}, {r.steps} steps"
                   f"{' (truncated)' if r.truncated else ''}, {r.seconds:.1f} s", flush=True)
+            if args.workers > 1:
+                progress.show(len(finished), 0, 0, force=True)
 
-        results = run_episodes(env, policy, args.episodes, args.seed, recorder,
-                               args.record_episode, progress, report)
+        started = time.monotonic()
+        if env is not None:
+            results = run_episodes(env, policy, range(args.episodes), args.seed, recorder,
+                                   args.record_episode, progress, report)
+        else:
+            results = run_in_parallel(args.workers, settings, args.policy, n_actions,
+                                      args.episodes, args.seed, report)
+        wall_s = time.monotonic() - started
         progress.close()
     except BrowserMissing as exc:
         print(f"dino eval: error: {exc}", file=sys.stderr)
@@ -253,13 +322,15 @@ def main(argv: list[str] | None = None) -> int:
         print("\ndino eval: interrupted", file=sys.stderr)
         return 130
     finally:
-        env.close()
+        if env is not None:
+            env.close()
         if recorder is not None:
             recorder.close()
-    s = summarize(results)
+    s = {**summarize(results), "workers": args.workers, "wall_s": round(wall_s, 1)}
     print(f"score mean {s['score_mean']} std {s['score_std']} max {s['score_max']} | "
           f"length mean {s['length_mean']} std {s['length_std']} max {s['length_max']} steps | "
-          f"{s['truncated']} of {s['episodes']} truncated | {s['steps_per_s']} steps/s")
+          f"{s['truncated']} of {s['episodes']} truncated | {s['steps_per_s']} steps/s a browser, "
+          f"{s['wall_s']:.0f} s with {args.workers}")
     if recorder is not None:
         print(f"recorded episode {args.record_episode} ({recorder.kept} frames) to {args.record}")
     summary = {"policy": args.policy, "weights_version": getattr(policy, "version", None),

@@ -21,7 +21,7 @@ if [ "$budget" -gt 0 ] && [ "$steps" -lt "$budget" ]; then
     exit 0
 fi
 "$dino" eval --policy "runs/$run/checkpoints" --episodes 20 --seed 1000 --max-steps 30000 \
-    --no-progress --out "runs/$run/eval.json"
+    --workers 2 --no-progress --out "runs/$run/eval.json"
 mkdir -p "results/$run"
 cp "runs/$run/metrics.jsonl" "runs/$run/episodes.jsonl" "runs/$run/run.json" \
     "runs/$run/eval.json" "results/$run/"

@@ -2,6 +2,7 @@
 import json
 
 import pytest
+import torch
 
 from actor.browser import BrowserMissing, check_installed
 from cli.evaluate import main
@@ -55,3 +56,19 @@ def test_bad_input_gets_one_line(tmp_path, capsys):
     assert "scripted" in capsys.readouterr().err
     assert main(["--policy", "random", "--record", str(tmp_path / "x.avi")]) == 2
     assert ".gif or .mp4" in capsys.readouterr().err
+
+
+def test_episode_i_is_seed_plus_i_whichever_browser_plays_it(tmp_path, capsys):
+    """Two browsers play the same episodes as one; any episode plays again alone."""
+    torch.manual_seed(5)
+    (tmp_path / "w.msgpack").write_bytes(encode(to_weights(QNetwork(2), 1)))
+    common = ["--policy", str(tmp_path / "w.msgpack"), "--max-steps", "300", "--no-progress"]
+    played = {}
+    for workers, seed, episodes in ((1, 40, 3), (2, 40, 3), (1, 42, 1)):
+        assert main([*common, "--workers", str(workers), "--seed", str(seed),
+                     "--episodes", str(episodes)]) == 0
+        s, _ = _summary(capsys)
+        played[workers, seed] = [(r["score"], r["steps"]) for r in s["results"]]
+        assert s["workers"] == workers
+    assert played[2, 40] == played[1, 40]
+    assert played[1, 42] == played[1, 40][2:]
