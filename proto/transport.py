@@ -107,7 +107,7 @@ def open_client(router: str, timeout_s: float | None = None,
             # Zenoh says "timeout" both when nobody listens and when the router turns the
             # session down; a router that accepts the TCP connection is there.
             refused = refused + 1 if _listening(router) else 0
-            if refused >= 2:
+            if refused >= 3:  # three handshakes of 3 s each: not a slow router
                 who = f"the user in {credentials}" if credentials else "a client without credentials"
                 raise SessionRefused(
                     f"the router at {router} refused {who}: pass --credentials with this "
