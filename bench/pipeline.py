@@ -221,6 +221,11 @@ class Compose:
                     "DINO_RESTART": "no", "DINO_LOG_INTERVAL_S": "1",
                     "DINO_SAMPLES_PER_INSERT": "0", "DINO_SNAPSHOT_INTERVAL_S": "0",
                     "COMPOSE_PARALLEL_LIMIT": "1"}
+        # The stack's own credentials, for the containers' user, as its README makes them.
+        self._secrets = tempfile.mkdtemp(prefix="dino-secrets-")
+        subprocess.run([sys.executable, "-m", "cli", "secrets", "--dir", self._secrets,
+                        "--owner", "10001"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        self.env["DINO_SECRETS"] = self._secrets
         self._service = None
         self._folder = None
         if "DOCKER_HOST" not in os.environ:
@@ -266,6 +271,7 @@ class Compose:
             subprocess.run(["bash", "docker/local-context.sh", "--no-wheel"], cwd=ROOT)
 
     def close(self) -> None:
+        shutil.rmtree(self._secrets, ignore_errors=True)
         if self._service is not None:
             self._service.send_signal(signal.SIGTERM)
             try:
