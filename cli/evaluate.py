@@ -175,6 +175,7 @@ def _worker(settings: dict, policy_spec: str, n_actions: int, seed: int, todo, d
     policy = make_policy(policy_spec, n_actions, seed)
     env = ChromeDinoEnv(**settings)
     try:
+        env.browser  # noqa: B018 - launched before the first episode's clock starts
         run_episodes(env, policy, episodes(), seed, on_episode=done.put)
     except (BrowserMissing, BrowserDied) as exc:
         done.put(exc)

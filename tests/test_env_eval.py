@@ -68,7 +68,7 @@ def test_episode_i_is_seed_plus_i_whichever_browser_plays_it(tmp_path, capsys):
         assert main([*common, "--workers", str(workers), "--seed", str(seed),
                      "--episodes", str(episodes)]) == 0
         s, _ = _summary(capsys)
-        played[workers, seed] = [(r["score"], r["steps"]) for r in s["results"]]
+        played[workers, seed] = list(zip(s["scores"], s["lengths"]))
         assert s["workers"] == workers
     assert played[2, 40] == played[1, 40]
     assert played[1, 42] == played[1, 40][2:]
