@@ -195,16 +195,22 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
 
         def stored_again():
             row = json.loads(metrics.read_text().splitlines()[-1])
-            return row if (row["transitions"] > before["transitions"] + 500
+            # The replay took the same id's new incarnation as a new stream, and stores on.
+            return row if (row["actor_restarts"] > before["actor_restarts"]
+                           and row["transitions"] > before["transitions"] + 500
                            and row["updates"] > before["updates"]) else None
         row = wait_for(stored_again, timeout_s=60, every_s=1)
         assert row, f"no inserts after the actor came back: {metrics.read_text().splitlines()[-1]}"
-        assert time.monotonic() - restarted < 30 + 3  # the log's window
+        took = time.monotonic() - restarted
+        print(f"figures: an actor killed and started again under its id: a new stream, inserts "
+              f"and updates growing {took:.1f} s after (ids {sorted(row['actor_policy_versions'])})")
+        assert took < 30 + 3  # the log's window
         assert row["replay_duplicated_chunks"] == before["replay_duplicated_chunks"]
 
-        for cid in compose("ps", "-q").stdout.split():
-            health = _run(["podman", "healthcheck", "run", cid], check=False)
-            assert health.returncode == 0, f"unhealthy container {cid}: {health.stdout}"
+        for cid in compose("ps", "-q").stdout.split():  # the restarted actor's browser may be starting
+            healthy = wait_for(lambda: _run(["podman", "healthcheck", "run", cid],
+                                            check=False).returncode == 0, timeout_s=60, every_s=3)
+            assert healthy, f"unhealthy container {cid}"
 
         compose("down", "--timeout", "15")
         assert not compose("ps", "-q", "-a").stdout.split(), "down left containers"
