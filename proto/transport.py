@@ -177,6 +177,9 @@ class Rejections:
             return dict(self.counts)
 
 
+_LARGE = 1 << 20  # a rejected payload this large has its heap handed back at once
+
+
 def release_free_memory() -> None:
     """Hand freed heap back to the OS: payloads decoded on Zenoh's threads leave glibc
     arenas holding tens of MB that would otherwise count as resident forever."""
@@ -202,12 +205,16 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
 
     def callback(sample: zenoh.Sample) -> None:
         where = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
         try:
-            msg = decode(sample.payload.to_bytes(), kind)
+            msg = decode(payload, kind)
             if getattr(msg, "actor", None) not in (None, where.rsplit("/", 1)[-1]):
                 raise WireError("wrong_actor", f"{msg.actor!r} on {where}")
         except WireError as exc:
             rejections.add(exc.reason, where)
+            if len(payload) > _LARGE:  # what it cost goes back now, not at the next trim
+                del payload
+                release_free_memory()
             return
         try:
             handle(msg, where)
