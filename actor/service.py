@@ -10,9 +10,9 @@ import zlib
 import numpy as np
 import zenoh
 
+from proto.architecture import WeightsMismatch, architecture_id, arrays, initial_parameters
 from proto.keys import Keys
 from proto.messages import ActorStatus, Episode, Progress, WireError, Weights, decode, encode
-from proto.architecture import WeightsMismatch, architecture_id, arrays, initial_parameters
 from proto.transport import (Rejections, defended, open_client, release_free_memory,
                              reliable_publisher, status_publisher)
 

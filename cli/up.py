@@ -19,16 +19,15 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
 from typing import Literal
 
 from proto.access import USERS, CredentialsError, actor_user, ensure_secrets, secrets_dir
 from proto.runs import ResumeMode
-from proto.transport import DEFAULT_ROUTER
+from proto.transport import DEFAULT_ROUTER, endpoint_host
 
 from .presets import PRESETS
-from .services import SERVICES
 from .secrets import ensure_tls
+from .services import SERVICES
 from .settings import Option, add_options, options, to_flags
 
 log = logging.getLogger("up")
@@ -241,9 +240,10 @@ def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str
     if up.auth == "on":  # kept from session to session: a resumed run's remote actors stay in
         folder = secrets_dir(up.runs_dir, up.run)
         try:
-            ensure_secrets(folder, [f"actor-{i}" for i in range(up.actors)])
-            if up.router.startswith("tls/"):
-                ensure_tls(folder, ["localhost", up.router[4:].rpartition(":")[0].strip("[]")])
+            ensure_secrets(folder, [s.id for name, s in services.items() if name.startswith("actor-")])
+            proto, host, _ = endpoint_host(up.router)
+            if proto == "tls":
+                ensure_tls(folder, ["localhost", host])
         except (CredentialsError, OSError) as exc:
             print(f"dino up: error: cannot make the run's credentials in {folder}: {exc}",
                   file=sys.stderr)

@@ -33,6 +33,10 @@ CA = "ca.pem"
 ROUTER_CERT = "router"
 
 
+class CredentialsError(ValueError):
+    pass
+
+
 def tls_files(folder: Path, name: str) -> dict[str, str]:
     """The CA, certificate and key of ``name`` (a user, or the router) in a secrets folder;
     CredentialsError where one is missing."""
@@ -43,10 +47,6 @@ def tls_files(folder: Path, name: str) -> dict[str, str]:
             raise CredentialsError(f"no {path} for a tls/ endpoint; make the run's certificates "
                                    f"with 'dino secrets --tls', or use a tcp/ endpoint")
     return {k: str(v) for k, v in files.items()}
-
-
-class CredentialsError(ValueError):
-    pass
 
 
 def secrets_dir(runs_dir: str | Path, run: str) -> Path:
@@ -73,7 +73,8 @@ def ensure_secrets(folder: Path, actor_ids: list[str] = ()) -> list[Path]:
             written.append(path)
         users[user] = read_credential(path)[1]
     for path in folder.iterdir():  # actors added earlier by hand keep their credentials
-        if path.name not in users and path.name.startswith(SHARED_ACTOR + "."):
+        if (path.name not in users and path.name.startswith(SHARED_ACTOR + ".")
+                and not path.name.endswith(".tmp")):  # not one a crash left half written
             users[path.name] = read_credential(path)[1]
     _write_private(folder / USERS, "".join(f"{u}:{p}\n" for u, p in sorted(users.items())))
     return written
@@ -119,15 +120,18 @@ def _permissions(keys: Keys, actor: str | None) -> dict[str, dict[str, list[str]
 
     ``actor`` is the one actor id an actor user may use; None: any.
     """
-    own = ([keys.transitions(actor), keys.episodes(actor), keys.actor_status(actor),
-            keys.alive("actor", actor)] if actor is not None else
-           [keys.all_transitions, keys.all_episodes, keys.all_actor_status, keys.all_alive("actor")])
+    if actor is None:
+        puts = [keys.all_transitions, keys.all_episodes, keys.all_actor_status]
+        token = keys.all_alive("actor")
+    else:
+        puts = [keys.transitions(actor), keys.episodes(actor), keys.actor_status(actor)]
+        token = keys.alive("actor", actor)
     return {
         "actor": {
-            "put": own[:3],
+            "put": puts,
             "query": [keys.credit, keys.weights_latest],
             "declare_subscriber": [keys.weights, keys.progress],
-            "liveliness_token": own[3:],
+            "liveliness_token": [token],
         },
         "learner": {
             "put": [keys.weights, keys.progress, keys.priorities],

@@ -119,14 +119,20 @@ def open_client(router: str, timeout_s: float | None = None,
             time.sleep(0.5)
 
 
-def _listening(endpoint: str) -> bool:
-    """Whether something accepts TCP connections at a tcp/host:port endpoint."""
+def endpoint_host(endpoint: str) -> tuple[str, str, str]:
+    """(protocol, host, port) of a Zenoh endpoint such as tcp/[::1]:7447."""
     proto, _, address = endpoint.partition("/")
     host, _, port = address.rpartition(":")
+    return proto, host.strip("[]"), port
+
+
+def _listening(endpoint: str) -> bool:
+    """Whether something accepts TCP connections at a tcp/host:port endpoint."""
+    proto, host, port = endpoint_host(endpoint)
     if proto not in ("tcp", "tls") or not port.isdigit():
         return False
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+        with socket.create_connection((host, int(port)), timeout=1.0):
             return True
     except OSError:
         return False

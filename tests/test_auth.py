@@ -50,11 +50,13 @@ def test_each_role_may_put_only_its_own_keys(secured):
         denied = [(a0, t.weights), (a0, t.progress), (a0, t.transitions("a1")),
                   (a0, other.transitions("a0")), (shared, t.weights), (shared, other.transitions("c-7")),
                   (learner, t.transitions("a0")), (replay, t.weights), (replay, other.replay_stats)]
-        for session, key in allowed + denied:
-            session.put(key, b"x")
+        # Sent again until every allowed one is heard: a session just opened may not yet know
+        # of the router's subscriber. The denied ones go just as often.
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and not set(k for _, k in allowed) <= set(heard):
-            time.sleep(0.05)
+            for session, key in allowed + denied:
+                session.put(key, b"x")
+            time.sleep(0.2)
         time.sleep(0.5)  # anything denied would have come by now too
     assert set(heard) == {k for _, k in allowed}
 
@@ -75,7 +77,11 @@ def test_only_the_replay_answers_its_queries(secured):
                                                 lambda s: tokens.append(str(s.key_expr)))
         a0.liveliness().declare_token(t.alive("actor", "a0"))
         a0.liveliness().declare_token(t.alive("actor", "a1"))  # not its own id
-        time.sleep(0.5)
+        deadline = time.monotonic() + 5  # until the declarations have reached everyone
+        while time.monotonic() < deadline and not (
+                tokens and any(r.ok for r in learner.get(t.sample, timeout=1))):
+            time.sleep(0.1)
+        time.sleep(0.5)  # what is denied would have come by now too
         samples = [r.ok.payload.to_bytes() for r in learner.get(t.sample, timeout=3) if r.ok]
         credit = [r.ok.payload.to_bytes() for r in a0.get(t.credit, timeout=3) if r.ok]
         asked = [r.ok.payload.to_bytes() for r in a0.get(t.sample, timeout=2) if r.ok]
