@@ -13,7 +13,7 @@ processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert
            lasts until the learner trains ("distributed" in the JSON line).
 no_training  the same, but the replay never serves a batch, so the learner takes no
            gradient step: what publishing, routing and inserting cost the actors alone.
-shipped    the same with the replay's default rate limiter (1 sample per insert), as
+shipped    the same with the replay's default rate limiter (2 samples per insert), as
            `dino up` runs: env steps/s, updates/s and the samples per insert achieved.
 compose    the same stack through docker compose (--scale actor=N), with --compose; the
            images must build (docker/local-context.sh --wheel where no PyTorch index is
