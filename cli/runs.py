@@ -17,9 +17,10 @@ from .services import SERVICES
 
 # Settings that say how a run was carried out, not what was trained: they do not name a
 # configuration.
-NOT_CONFIG = {"router", "run", "runs_dir", "resume", "seed", "id", "device", "torch_threads",
-              "log_interval_s", "checkpoint_every", "snapshot_interval_s", "stats_interval_s",
-              "total_env_steps", "prefetch", "transport", "max_steps"}
+NOT_CONFIG = {"router", "credentials", "run", "runs_dir", "resume", "seed", "id", "device",
+              "torch_threads", "log_interval_s", "checkpoint_every", "checkpoint_interval_s",
+              "snapshot_interval_s", "stats_interval_s", "total_env_steps", "prefetch",
+              "transport", "max_steps"}
 EVAL_FILE = "eval.json"
 
 

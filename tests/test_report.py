@@ -55,6 +55,11 @@ def test_report_from_run_folders(tmp_path):
             _run(tmp_path, "ddqn-1", "ddqn", 1, 3200, eval_mean=2200),
             _run(tmp_path, "esarsa-0", "esarsa", 0, 400, n_episodes=30),
             _run(tmp_path, "best-0", "ddqn", 0, 9000, n_step=5)]
+    # How a run was carried out (its credentials, its router) names no configuration.
+    record = json.loads((runs[3] / "run.json").read_text())
+    record["sessions"][0]["settings"]["learner"].update(
+        credentials="runs/ddqn-1/secrets/learner", router="tcp/10.0.0.2:7447")
+    (runs[3] / "run.json").write_text(json.dumps(record))
     out = tmp_path / "results"
     assert main([str(r) for r in runs] + ["--out", str(out)]) == 0
     md = (tmp_path / "results.md").read_text()
@@ -66,6 +71,7 @@ def test_report_from_run_folders(tmp_path):
     # dqn: max scores 900 and 1100 at episode 20 (env steps 250 * 21), evals 500 and 700.
     assert table["dqn"][:5] == ["2", "paper", "5,250 ± 0", "1,000 ± 100", "40 ± 0"]
     assert table["dqn"][8:11] == ["600 ± 100", "10 ± 0", "710"]
+    assert table["ddqn"][:2] == ["2", "paper"]
     best = next(label for label in table if label.startswith("ddqn, ") and "n_step=5" in label)
     assert table[best][3] == "9,000" and table[best][1] == "best"
     assert table["esarsa"][4] == "30" and table["esarsa"][8] == "-"
