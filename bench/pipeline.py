@@ -6,7 +6,8 @@ solo       N processes at once, each the actor's loop with nothing published: Ch
            0.1 as an actor starts); steps/s summed over the N.
 baseline   the same N loops beside a plain in-process learner loop (random batches from a
            local replay table, the learner's default network, batch and threads) training
-           flat out: the same work as the distributed system, in one place.
+           flat out: the same work as the distributed system, in one place. Each loop of
+           solo and baseline runs in a session of its own, as each service does.
 processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0), `dino
            learner` (training) and N `dino actor` processes on this machine; env steps/s
            from the learner's metrics.jsonl over spans of --seconds, after a warm-up that
@@ -48,7 +49,16 @@ NEVER = 10**9  # a replay min size no run reaches: no batch is ever served
 
 # --- solo: the actor's loop, publishing nothing ---------------------------------------------
 
+def _own_session() -> None:
+    """Start a session of its own, as `dino up` and spawn() start each service: with the
+    kernel's autogroup scheduling (Debian's default) the cores are shared fairly between
+    sessions, then between the threads within one. The baseline's loops must be shared out
+    as the distributed services are, or the comparison measures the scheduler."""
+    os.setsid()
+
+
 def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> None:
+    _own_session()  # with its browser, as an actor service's browser is in its session
     import numpy as np
     import torch
 
@@ -77,6 +87,7 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
 
 def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
     """The plain learner loop (bench learner's), training flat out beside the solo actors."""
+    _own_session()
     import numpy as np
     import torch
 
