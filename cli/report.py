@@ -30,6 +30,10 @@ def _spread(values, digits: int = 0) -> str:
     return fmt.format(v.mean()) if len(v) == 1 else f"{fmt.format(v.mean())} ± {fmt.format(v.std())}"
 
 
+def _seeds(n: int) -> str:
+    return f"{n} seed" + ("s" if n != 1 else "")
+
+
 def run_summary(run: Run) -> dict:
     best = run.best_episode()
     lengths = [e["length"] for e in run.episodes]
@@ -132,14 +136,17 @@ def paper_comparison(groups: dict[str, list[Run]]) -> str:
             a, b = stats(have["dqn"], key), stats(have[other], key)
             if not len(a) or not len(b):
                 continue
-            apart = abs(a.mean() - b.mean()) > (a.std() + b.std())
             higher = "higher" if b.mean() > a.mean() else "lower"
-            verdict = (f"{other} is {higher}, by more than the seeds' spread" if apart else
-                       f"the difference is within the seeds' spread: not distinguishable with "
-                       f"{min(len(a), len(b))} seeds")
-            lines.append(f"- **{claim}?** {what}: dqn {a.mean():,.0f} ± {a.std():,.0f} "
-                         f"({len(a)} seeds), {other} {b.mean():,.0f} ± {b.std():,.0f} "
-                         f"({len(b)} seeds): {verdict}.")
+            if min(len(a), len(b)) < 2:  # one seed has no spread: nothing to judge by
+                verdict = (f"{other} is {higher}, but one seed has no spread to judge the "
+                           f"difference by: undecided until each has 2 seeds or more")
+            elif abs(a.mean() - b.mean()) > a.std() + b.std():
+                verdict = f"{other} is {higher}, by more than the seeds' spread"
+            else:
+                verdict = (f"the difference is within the seeds' spread: not distinguishable "
+                           f"with {min(len(a), len(b))} seeds")
+            lines.append(f"- **{claim}?** {what}: dqn {_spread(a)} ({_seeds(len(a))}), "
+                         f"{other} {_spread(b)} ({_seeds(len(b))}): {verdict}.")
     return "\n".join(lines)
 
 

@@ -83,6 +83,16 @@ def test_report_from_run_folders(tmp_path):
     assert "| dqn-0 | greedy eval | 2 | 2 crashes, 0 truncated | CACTUS_LARGE 2 | 9.00 |" in md
 
 
+def test_one_seed_each_decides_nothing(tmp_path):
+    runs = [_run(tmp_path, "dqn-0", "dqn", 0, 900, eval_mean=500),
+            _run(tmp_path, "ddqn-0", "ddqn", 0, 3000, eval_mean=2000)]
+    assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results")]) == 0
+    md = (tmp_path / "results.md").read_text()
+    assert ("greedy evaluation mean: dqn 500 (1 seed), ddqn 2,000 (1 seed): ddqn is higher, but "
+            "one seed has no spread to judge the difference by: undecided") in md
+    assert "seeds' spread" not in md
+
+
 def test_report_rejects_a_folder_that_is_no_run(tmp_path, capsys):
     assert main([str(tmp_path)]) == 2
     assert "no metrics.jsonl" in capsys.readouterr().err
