@@ -124,7 +124,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         weights = WeightsBroadcaster(session, keys, max(heard, restored.get("weights_version", 0)))
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
-        prefetch = Prefetcher(session, keys, settings, stop, monitor.rejections)
+        halt = threading.Event()  # the prefetch thread's stop: set once this loop has ended
+        prefetch = Prefetcher(session, keys, settings, halt, monitor.rejections)
         priorities_pub = reliable_publisher(session, keys.priorities)
         prefetch.thread.start()
         token = session.liveliness().declare_token(keys.alive("learner", "0"))
@@ -193,6 +194,10 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
                 log_window()
                 loss_sum, loss_n = 0.0, 0
                 next_log = now + settings.log_interval_s
+        # The prefetch thread ends before the session closes: a thread still inside a
+        # query when the process exits aborts it ("FATAL: exception not rethrown").
+        halt.set()
+        prefetch.thread.join()
         save_checkpoint()
         log_window()  # the last, shorter window
         token.undeclare()

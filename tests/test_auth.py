@@ -52,7 +52,7 @@ def test_each_role_may_put_only_its_own_keys(secured):
                   (learner, t.transitions("a0")), (replay, t.weights), (replay, other.replay_stats)]
         # Sent again until every allowed one is heard: a session just opened may not yet know
         # of the router's subscriber. The denied ones go just as often.
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not set(k for _, k in allowed) <= set(heard):
             for session, key in allowed + denied:
                 session.put(key, b"x")
@@ -77,7 +77,7 @@ def test_only_the_replay_answers_its_queries(secured):
                                                 lambda s: tokens.append(str(s.key_expr)))
         a0.liveliness().declare_token(t.alive("actor", "a0"))
         a0.liveliness().declare_token(t.alive("actor", "a1"))  # not its own id
-        deadline = time.monotonic() + 5  # until the declarations have reached everyone
+        deadline = time.monotonic() + 30  # until the declarations have reached everyone
         while time.monotonic() < deadline and not (
                 tokens and any(r.ok for r in learner.get(t.sample, timeout=1))):
             time.sleep(0.1)

@@ -100,5 +100,6 @@ def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
             if proc.poll() is None:
                 proc.kill()
                 proc.communicate()
-    last = _rows(metrics)[-1]
-    assert last["loss"] is not None and last["loss"] == last["loss"], "a finite loss"
+    # The last window with updates in it (the final, shorter one may have none).
+    last = [r for r in _rows(metrics) if r["loss"] is not None][-1]
+    assert last["loss"] == last["loss"] and last["updates"] >= 30, "a finite loss"
