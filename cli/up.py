@@ -34,7 +34,7 @@ log = logging.getLogger("up")
 
 STOP_GRACE_S = 8.0  # SIGTERM first; whatever still runs after this gets SIGKILL
 BACKOFF_S = (1.0, 2.0, 5.0, 10.0, 30.0)  # waits before restart 1, 2, ... of a service
-START_S = 20.0  # a service that fails this soon after its first start is not restarted
+START_S = 20.0  # a service that fails by itself this soon after its first start is not restarted
 STABLE_S = 60.0  # a service that ran this long starts its back-off again from the first wait
 RUN_FILE = "run.json"
 ROOT = Path(__file__).resolve().parent.parent
@@ -179,6 +179,11 @@ class Child:
             return None
         return self.proc.returncode
 
+    def failed_to_start(self, status: int, now: float) -> bool:
+        """Its own error soon after its first start (a bad flag, no browser): restarting cannot
+        fix it. One killed by a signal (status < 0) is restarted, however soon."""
+        return status > 0 and self.restarts == 0 and now - self.started < START_S
+
     def schedule_restart(self, now: float) -> float:
         if now - self.started >= STABLE_S:
             self.restarts = 0
@@ -266,7 +271,7 @@ def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str
                 if status == 0 and child.name == "learner":
                     log.info("the learner reached its --total-env-steps; stopping the run")
                     done = True
-                elif status is not None and child.restarts == 0 and now - child.started < START_S:
+                elif status is not None and child.failed_to_start(status, now):
                     log.error("%s failed to start (status %d); stopping the run", child.name, status)
                     done, rc = True, 1
                 elif status is not None:

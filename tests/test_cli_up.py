@@ -6,7 +6,7 @@ import pytest
 from cli.main import _parser
 from cli.presets import PRESETS
 from cli.services import SERVICES
-from cli.up import OWN, UpSettings, up_settings
+from cli.up import OWN, START_S, Child, UpSettings, up_settings
 
 
 @pytest.fixture(autouse=True)
@@ -68,3 +68,15 @@ def test_seeds_reach_every_service():
     _, services = _up("--seed", "3", "--actors", "2")
     assert services["learner"].seed == services["replay"].seed == 3
     assert (services["actor-0"].seed, services["actor-1"].seed) == (3000, 3001)
+
+
+def test_only_a_service_own_early_error_stops_the_run():
+    child = Child("actor-0", "actor", SERVICES["actor"].settings())
+    child.started = 100.0
+    soon, later = 100.0 + START_S / 2, 100.0 + START_S + 1
+    assert child.failed_to_start(1, soon)  # its own error: a bad flag, no browser
+    assert not child.failed_to_start(-9, soon)  # kill -9 or the OOM killer: restart it
+    assert not child.failed_to_start(1, later)
+    child.schedule_restart(soon)
+    assert child.restart_at == soon + 1.0 and child.restarts == 1
+    assert not child.failed_to_start(1, soon)  # after a restart, errors are faults like any other

@@ -70,6 +70,7 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
     versions: list[int] = []
     stats: list[ReplayStats] = []
     figures = {}
+    session = listener = None
     try:
         assert wait_for(lambda: any(r["updates"] > 100 for r in run.rows()), 150, 1), \
             "the run did not train"
@@ -146,9 +147,10 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         assert wait_for(lambda: run.said("relaunch") or run.said("browser was restarted"), 15, 0.2)
         assert wait_for(lambda: run.rows()[-1]["env_steps"] > steps + 200, 15, 0.2)
         figures["chromium, playing again s"] = time.monotonic() - killed
-        session.close()
-        listener.close()
     finally:
+        for client in (session, listener):
+            if client is not None:
+                client.close()
         out = run.stop()
         print("figures:", json.dumps({k: round(v, 2) for k, v in figures.items()}))
     assert "Traceback" not in out.split("stopping every service")[0], out[-5000:]
