@@ -33,16 +33,23 @@ class Prefetcher:
     RATE_LIMITED_WAIT_S = 0.005
 
     def __init__(self, session: zenoh.Session, keys: Keys, settings: LearnerSettings,
-                 stop: threading.Event, rejections: Rejections) -> None:
+                 rejections: Rejections) -> None:
         self.batches: queue.Queue[Batch] = queue.Queue(maxsize=settings.prefetch)
         self.waiting_for_data = True
         self.rate_limited = 0  # requests the replay's rate limiter told to wait
         self._querier = session.declare_querier(keys.sample, timeout=5.0)
         self._request = encode(SampleRequest(settings.batch_size, settings.n_step))
-        self._stop = stop
+        self._stop = threading.Event()
         self._n_actions = settings.n_actions
         self._rejections = rejections
-        self.thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Ends the thread and waits for it: one still inside a query when the process exits
+        aborts it ("FATAL: exception not rethrown"), so this comes before the session closes."""
+        self._stop.set()
+        self._thread.join()
 
     def _fetch(self) -> Batch | None:
         for reply in self._querier.get(payload=self._request):
@@ -124,10 +131,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         weights = WeightsBroadcaster(session, keys, max(heard, restored.get("weights_version", 0)))
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
-        halt = threading.Event()  # the prefetch thread's stop: set once this loop has ended
-        prefetch = Prefetcher(session, keys, settings, halt, monitor.rejections)
         priorities_pub = reliable_publisher(session, keys.priorities)
-        prefetch.thread.start()
+        prefetch = Prefetcher(session, keys, settings, monitor.rejections)
         token = session.liveliness().declare_token(keys.alive("learner", "0"))
 
         def counters(loss: float | None) -> dict:
@@ -163,41 +168,41 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         next_log = time.monotonic() + settings.log_interval_s
         next_progress = 0.0
         loss_sum, loss_n = 0.0, 0
-        while not stop.is_set():
-            try:
-                batch = prefetch.batches.get(timeout=0.1)
-            except queue.Empty:
-                batch = None
-            if batch is not None:
-                loss_sum += trainer.step(batch)
-                loss_n += 1
-                if batch.prioritized:
-                    td = trainer.last_td.cpu().numpy()
-                    priorities_pub.put(encode(PriorityUpdate(batch.ids, td + settings.priority_eps)))
-                if trainer.updates % settings.weights_every == 0:
-                    weights.publish(trainer.online)
-                if trainer.updates % settings.checkpoint_every == 0:
+        try:
+            while not stop.is_set():
+                try:
+                    batch = prefetch.batches.get(timeout=0.1)
+                except queue.Empty:
+                    batch = None
+                if batch is not None:
+                    loss_sum += trainer.step(batch)
+                    loss_n += 1
+                    if batch.prioritized:
+                        td = trainer.last_td.cpu().numpy()
+                        priorities_pub.put(encode(PriorityUpdate(batch.ids,
+                                                                 td + settings.priority_eps)))
+                    if trainer.updates % settings.weights_every == 0:
+                        weights.publish(trainer.online)
+                    if trainer.updates % settings.checkpoint_every == 0:
+                        save_checkpoint()
+                now = time.monotonic()
+                if settings.checkpoint_interval_s > 0 and now >= next_checkpoint and trainer.updates:
                     save_checkpoint()
-            now = time.monotonic()
-            if settings.checkpoint_interval_s > 0 and now >= next_checkpoint and trainer.updates:
-                save_checkpoint()
-            if now >= next_progress:
-                env_steps = monitor.env_steps()
-                if 0 < settings.total_env_steps <= env_steps:
-                    log.info("learner: %d env steps, --total-env-steps %d reached", env_steps,
-                             settings.total_env_steps)
-                    break
-                progress_pub.put(encode(Progress(env_steps, epsilon_at(settings, env_steps),
-                                                 weights.version)))
-                next_progress = now + 1.0
-            if now >= next_log:
-                log_window()
-                loss_sum, loss_n = 0.0, 0
-                next_log = now + settings.log_interval_s
-        # The prefetch thread ends before the session closes: a thread still inside a
-        # query when the process exits aborts it ("FATAL: exception not rethrown").
-        halt.set()
-        prefetch.thread.join()
+                if now >= next_progress:
+                    env_steps = monitor.env_steps()
+                    if 0 < settings.total_env_steps <= env_steps:
+                        log.info("learner: %d env steps, --total-env-steps %d reached", env_steps,
+                                 settings.total_env_steps)
+                        break
+                    progress_pub.put(encode(Progress(env_steps, epsilon_at(settings, env_steps),
+                                                     weights.version)))
+                    next_progress = now + 1.0
+                if now >= next_log:
+                    log_window()
+                    loss_sum, loss_n = 0.0, 0
+                    next_log = now + settings.log_interval_s
+        finally:
+            prefetch.close()
         save_checkpoint()
         log_window()  # the last, shorter window
         token.undeclare()

@@ -11,6 +11,7 @@ from proto.keys import Keys
 from proto.transport import open_client
 
 pytestmark = pytest.mark.slow
+SMALLEST = 40 * 2**20  # the smaller of the two oversize payloads
 
 
 def _rss(procs: dict) -> dict:
@@ -37,7 +38,7 @@ def test_oversize_payloads_leave_no_lasting_memory(tmp_path, router_endpoint):
         with open_client(router_endpoint) as session:
             for i in range(10):
                 # Half beyond what any link takes, half beyond what a weights message may be.
-                size = 100 * 2**20 if i % 2 else 40 * 2**20
+                size = 100 * 2**20 if i % 2 else SMALLEST
                 session.put(keys.weights, b"\x00" * size)
                 session.put(keys.transitions("big-x"), b"\x00" * size)
                 time.sleep(0.5)
@@ -45,7 +46,10 @@ def test_oversize_payloads_leave_no_lasting_memory(tmp_path, router_endpoint):
         after = _rss(procs)
         grown = {n: round(after[n] / before[n], 3) for n in procs}
         print("RSS after / before:", grown, {n: before[n] >> 20 for n in procs})
-        assert all(g <= 1.10 for g in grown.values()), grown
+        # One payload kept would add 40 MB or more. Allow half of that (a small process's buffer
+        # pools move by a few MB under load) or 10 % of a large one's own churn (the learner).
+        kept = {n: after[n] - before[n] for n in procs}
+        assert all(kept[n] < SMALLEST // 2 or grown[n] <= 1.10 for n in procs), (grown, kept)
         assert up.poll() is None, "dino up stopped"
     finally:
         up.send_signal(signal.SIGTERM)
