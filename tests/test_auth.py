@@ -73,8 +73,10 @@ def test_only_the_replay_answers_its_queries(secured):
         replay.declare_queryable(t.sample, lambda q: q.reply(t.sample, b"replay"))
         replay.declare_queryable(t.credit, lambda q: q.reply(t.credit, b"replay"))
         tokens: list[str] = []
+        # With history: a token that reaches the router before this subscriber does is heard too.
         learner.liveliness().declare_subscriber(t.all_alive("actor"),
-                                                lambda s: tokens.append(str(s.key_expr)))
+                                                lambda s: tokens.append(str(s.key_expr)),
+                                                history=True)
         a0.liveliness().declare_token(t.alive("actor", "a0"))
         a0.liveliness().declare_token(t.alive("actor", "a1"))  # not its own id
         deadline = time.monotonic() + 30  # until the declarations have reached everyone
