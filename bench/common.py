@@ -33,14 +33,16 @@ def _settings_variables() -> set[str]:
                              for f in dataclasses.fields(s.settings))}
 
 
-def spawn(*args: str, quiet: bool = True) -> subprocess.Popen:
+def spawn(*args: str, quiet: bool = True, cpus: set[int] | None = None) -> subprocess.Popen:
     """``dino ARGS`` as a process of its own; the caller's DINO_* settings do not reach it,
-    so a benchmark measures what its flags say (where the browser is, and the like, do)."""
+    so a benchmark measures what its flags say (where the browser is, and the like, do).
+    ``cpus``: the only CPUs it and what it starts (a browser) may run on."""
     out = subprocess.DEVNULL if quiet else None
     settings = _settings_variables()
     env = {k: v for k, v in os.environ.items() if k not in settings}
+    pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
     return subprocess.Popen([sys.executable, "-m", "cli", *args], stdout=out, stderr=out,
-                            start_new_session=True, env=env)
+                            start_new_session=True, env=env, preexec_fn=pin)
 
 
 def stop(*procs: subprocess.Popen) -> None:

@@ -14,15 +14,22 @@ processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert
            lasts until the learner trains ("distributed" in the JSON line).
 no_training  the same, but the replay never serves a batch, so the learner takes no
            gradient step: what publishing, routing and inserting cost the actors alone.
+pinned     baseline and processes again, each side held to the same CPUs in both layouts:
+           the learner on the first CPU, the actors (their browsers too) on the others.
+           The replay and the router, which only the distributed system has, run on any
+           CPU, so their cost falls on both sides. Unpinned, the kernel splits the cores
+           between learning and acting differently in the two layouts (autogroup shares
+           them by session, and the layouts have different sessions), and each ratio alone
+           measures that split as much as distribution.
 shipped    the same with the replay's default rate limiter (2 samples per insert), as
            `dino up` runs: env steps/s, updates/s and the samples per insert achieved.
 compose    the same stack through docker compose (--scale actor=N), with --compose; the
            images must build (docker/local-context.sh --wheel where no PyTorch index is
            reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
 
-Each figure is the median of --rounds spans. The target is ``keeps_of_baseline``:
-distributed (processes) over baseline, env steps/s and updates/s both >= 0.9. The final
-line is JSON.
+Each figure is the median of --rounds spans. The target is ``keeps_of_baseline``, pinned:
+distributed (processes) over baseline, env steps/s and updates/s both >= 0.9; the same
+ratios unpinned are given beside it. The final line is JSON.
 """
 from __future__ import annotations
 
@@ -57,8 +64,23 @@ def _own_session() -> None:
     os.setsid()
 
 
-def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> None:
-    _own_session()  # with its browser, as an actor service's browser is in its session
+def role_cpus(pinned: bool) -> dict[str, set[int] | None]:
+    """The CPUs of each side: with ``pinned`` (and 2 CPUs or more) the learner's the first,
+    the actors' the others; else any."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if not pinned or len(cpus) < 2:
+        return {"learner": None, "actor": None}
+    return {"learner": {cpus[0]}, "actor": set(cpus[1:])}
+
+
+def _place(cpus: set[int] | None) -> None:
+    _own_session()
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus)  # before the browser starts: it inherits them
+
+
+def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results) -> None:
+    _place(cpus)  # with its browser, as an actor service's browser is in its session
     import numpy as np
     import torch
 
@@ -85,9 +107,9 @@ def _solo_worker(seed: int, rounds: int, seconds: float, barrier, results) -> No
         env.close()
 
 
-def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
+def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None:
     """The plain learner loop (bench learner's), training flat out beside the solo actors."""
-    _own_session()
+    _place(cpus)
     import numpy as np
     import torch
 
@@ -112,15 +134,19 @@ def _learner_worker(rounds: int, seconds: float, barrier, results) -> None:
         results.put(("updates", r, n / (time.perf_counter() - start)))
 
 
-def solo(n: int, rounds: int, seconds: float, learner: bool = False) -> tuple[list[float], list[float]]:
+def solo(n: int, rounds: int, seconds: float, learner: bool = False,
+         pinned: bool = False) -> tuple[list[float], list[float]]:
     """Summed steps/s of ``n`` actor loops running at once, one value per round; with
     ``learner``, beside a plain learner loop training flat out, and its updates/s."""
     ctx = mp.get_context("spawn")
     results, barrier = ctx.Queue(), ctx.Barrier(n + learner)
-    procs = [ctx.Process(target=_solo_worker, args=(1 + i, rounds, seconds, barrier, results),
+    cpus = role_cpus(pinned)
+    procs = [ctx.Process(target=_solo_worker,
+                         args=(1 + i, rounds, seconds, cpus["actor"], barrier, results),
                          daemon=True) for i in range(n)]
     if learner:
-        procs.append(ctx.Process(target=_learner_worker, args=(rounds, seconds, barrier, results),
+        procs.append(ctx.Process(target=_learner_worker,
+                                 args=(rounds, seconds, cpus["learner"], barrier, results),
                                  daemon=True))
     for p in procs:
         p.start()
@@ -187,11 +213,14 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
 
 
 def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-              training: bool = True, shipped: bool = False) -> tuple[list[float], list[float], list[float]]:
+              training: bool = True, shipped: bool = False,
+              pinned: bool = False) -> tuple[list[float], list[float], list[float]]:
     """Env steps/s, updates/s and samples per insert of spans. ``training=False``: the
     replay never holds enough to serve a batch (its min size is out of reach), so the
     learner takes no gradient step: the pipeline's cost alone. ``shipped``: the replay's
-    default rate limiter, as `dino up` runs it (else off, the learner free-running)."""
+    default rate limiter, as `dino up` runs it (else off, the learner free-running).
+    ``pinned``: the learner and the actors on the CPUs of role_cpus."""
+    cpus = role_cpus(pinned)
     router, run = free_endpoint(), f"bench-pipeline-{n}"
     with tempfile.TemporaryDirectory(prefix="dino-bench-") as runs:
         common = ["--router", router, "--run", run]
@@ -204,9 +233,10 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
                  spawn("replay", *common, "--runs-dir", runs, *limiter,
                        "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay")),
                  spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", "1",
-                       "--credentials", str(secrets / "learner"))]
+                       "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
         procs += [spawn("actor", *common, "--id", f"bench-{i}",
-                        "--credentials", str(secrets / actor_user(f"bench-{i}"))) for i in range(n)]
+                        "--credentials", str(secrets / actor_user(f"bench-{i}")),
+                        cpus=cpus["actor"]) for i in range(n)]
         metrics = Path(runs) / run / "metrics.jsonl"
         try:
             return measure(lambda: metrics.read_text() if metrics.exists() else "", n, rounds,
@@ -322,7 +352,8 @@ def main(argv: list[str] | None = None) -> int:
         compose = Compose()
         print("bench pipeline: building the images (cached after the first time)", file=sys.stderr)
         compose.build()
-    kinds = ("solo", "baseline", "processes", "no_training", "shipped", "compose")
+    kinds = ("solo", "baseline", "processes", "baseline_pinned", "processes_pinned",
+             "no_training", "shipped", "compose")
     steps: dict[str, dict] = {k: {} for k in kinds}
     updates: dict[str, dict] = {k: {} for k in kinds}
     ratio: dict[str, dict] = {k: {} for k in kinds}
@@ -332,6 +363,8 @@ def main(argv: list[str] | None = None) -> int:
             runs = {"solo": (*solo(n, r, s), []),
                     "baseline": (*solo(n, r, s, learner=True), []),
                     "processes": processes(n, r, s, w),
+                    "baseline_pinned": (*solo(n, r, s, learner=True, pinned=True), []),
+                    "processes_pinned": processes(n, r, s, w, pinned=True),
                     "no_training": processes(n, r, s, w, training=False),
                     "shipped": processes(n, r, s, w, shipped=True)}
             if compose is not None:
@@ -359,9 +392,12 @@ def main(argv: list[str] | None = None) -> int:
           "updates_per_s": {k: v or None for k, v in updates.items()},
           "samples_per_insert": {k: v or None for k, v in ratio.items()},
           # The target: the distributed system keeps >= 90% of the same work done in one
-          # place on the same machine, env steps and updates both.
-          "keeps_of_baseline": {"env_steps": share(steps, "processes", "baseline"),
-                                "updates": share(updates, "processes", "baseline")},
+          # place on the same machine, env steps and updates both, each side on the same CPUs.
+          "keeps_of_baseline": {"env_steps": share(steps, "processes_pinned", "baseline_pinned"),
+                                "updates": share(updates, "processes_pinned", "baseline_pinned")},
+          "keeps_of_baseline_unpinned": {"env_steps": share(steps, "processes", "baseline"),
+                                         "updates": share(updates, "processes", "baseline")},
+          "pinned_cpus": {k: sorted(v) for k, v in role_cpus(True).items() if v},
           "keeps_of_solo_actors": {k: share(steps, k, "solo")
                                    for k in ("processes", "no_training", "compose") if steps[k]},
           "target_keeps": 0.9})
