@@ -77,8 +77,9 @@ def test_only_the_replay_answers_its_queries(secured):
         learner.liveliness().declare_subscriber(t.all_alive("actor"),
                                                 lambda s: tokens.append(str(s.key_expr)),
                                                 history=True)
-        a0.liveliness().declare_token(t.alive("actor", "a0"))
-        a0.liveliness().declare_token(t.alive("actor", "a1"))  # not its own id
+        # Kept: a token no one holds is undeclared at once.
+        own = a0.liveliness().declare_token(t.alive("actor", "a0"))
+        other = a0.liveliness().declare_token(t.alive("actor", "a1"))  # not its own id
         deadline = time.monotonic() + 30  # until the declarations have reached everyone
         while time.monotonic() < deadline and not (
                 tokens and any(r.ok for r in learner.get(t.sample, timeout=1))):
@@ -87,6 +88,8 @@ def test_only_the_replay_answers_its_queries(secured):
         samples = [r.ok.payload.to_bytes() for r in learner.get(t.sample, timeout=3) if r.ok]
         credit = [r.ok.payload.to_bytes() for r in a0.get(t.credit, timeout=3) if r.ok]
         asked = [r.ok.payload.to_bytes() for r in a0.get(t.sample, timeout=2) if r.ok]
+        own.undeclare()
+        other.undeclare()
     # Only the replay answers; batches are the learner's to ask for.
     assert samples == [b"replay"] and credit == [b"replay"] and asked == []
     assert set(tokens) == {t.alive("actor", "a0")}
