@@ -56,14 +56,6 @@ NEVER = 10**9  # a replay min size no run reaches: no batch is ever served
 
 # --- solo: the actor's loop, publishing nothing ---------------------------------------------
 
-def _own_session() -> None:
-    """Start a session of its own, as `dino up` and spawn() start each service: with the
-    kernel's autogroup scheduling (Debian's default) the cores are shared fairly between
-    sessions, then between the threads within one. The baseline's loops must be shared out
-    as the distributed services are, or the comparison measures the scheduler."""
-    os.setsid()
-
-
 def role_cpus(pinned: bool) -> dict[str, set[int] | None]:
     """The CPUs of each side: with ``pinned`` (and 2 CPUs or more) the learner's the first,
     the actors' the others; else any."""
@@ -74,9 +66,14 @@ def role_cpus(pinned: bool) -> dict[str, set[int] | None]:
 
 
 def _place(cpus: set[int] | None) -> None:
-    _own_session()
+    """Start a session of its own, as `dino up` and spawn() start each service: with the
+    kernel's autogroup scheduling (Debian's default) the cores are shared fairly between
+    sessions, then between the threads within one. The baseline's loops must be shared out
+    as the distributed services are, or the comparison measures the scheduler. With
+    ``cpus``, run only on those (before the browser starts: it inherits them)."""
+    os.setsid()
     if cpus is not None:
-        os.sched_setaffinity(0, cpus)  # before the browser starts: it inherits them
+        os.sched_setaffinity(0, cpus)
 
 
 def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results) -> None:

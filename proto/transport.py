@@ -200,10 +200,11 @@ try:
     # whole. Set here, before the process opens a session and so before its threads start.
     _LIBC.mallopt(-8, 2)  # M_ARENA_MAX
     # Large buffers from the heap, and freed heap kept between messages: a batch (1.4 MB)
-    # or a weights message is allocated, filled and freed many times a second, and with
+    # or a chunk of frames is allocated, filled and freed many times a second, and with
     # glibc's defaults each is mapped and unmapped, a page fault per 4 KB (sampling and
     # encoding a batch took 6 ms instead of 0.5 ms on a 2-core VM). release_free_memory()
-    # hands freed heap back every few seconds instead.
+    # hands freed heap back every few seconds instead. Weights (4.8 MB for the default
+    # network, one message per 50 updates) and oversize payloads are still mapped.
     _LIBC.mallopt(-3, 4 << 20)  # M_MMAP_THRESHOLD: above the default batch and chunk
     _LIBC.mallopt(-1, 16 << 20)  # M_TRIM_THRESHOLD
 except OSError:  # not glibc
