@@ -138,16 +138,25 @@ class Monitor:
 
     def newest_policy_version(self, wait_s: float) -> int:
         """The newest weights version any actor is known to act with, after waiting up to
-        ``wait_s`` for the replay's stats (they name every actor's): a restarted learner
-        goes on from there, so that versions never go backwards within a run."""
+        ``wait_s`` for the replay's stats and for a status of each live actor: a restarted
+        learner goes on from there, so that versions never go backwards or repeat within a
+        run. The replay's stats alone lag: they name the version of each actor's last chunk."""
         deadline = time.monotonic() + wait_s
-        while self.replay is None and time.monotonic() < deadline:
+        while not self._heard_versions() and time.monotonic() < deadline:
             time.sleep(0.05)
         with self._lock:
             versions = [m.policy_version for m in self.statuses.values()]
             if self.replay is not None:
                 versions += [a.get("policy_version", 0) for a in self.replay.actors.values()]
             return max(versions, default=0)
+
+    def _heard_versions(self) -> bool:
+        with self._lock:
+            if self.replay is None:
+                return False
+            if not self.replay.actors:  # a new run: no actor has acted yet
+                return True
+            return bool(self.statuses) and self.alive <= self.statuses.keys()
 
     def env_steps(self) -> int:
         """Environment steps of the run: every actor, stopped and restarted ones included."""

@@ -108,6 +108,22 @@ def test_policy_lag_counts_live_actors_only():
     assert monitor.snapshot(weights_version=41)["policy_lag"] == 1
 
 
+def test_a_restarted_learner_waits_for_the_live_actors_own_versions():
+    import threading
+
+    from learner.monitor import Monitor
+    from proto.messages import ActorStatus
+    monitor = Monitor()
+    monitor.alive = {"live"}
+    # The replay's stats name the version of the actor's last chunk: one behind.
+    monitor.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40}})
+    status = ActorStatus("live", 1, 100, 2, 41, 0.1, {}, 0.0)
+    threading.Timer(0.3, monitor._on_status, (status, "")).start()
+    started = time.monotonic()
+    assert monitor.newest_policy_version(wait_s=5) == 41
+    assert 0.25 < time.monotonic() - started < 4
+
+
 def _stats(session, keys) -> ReplayStats | None:
     got = []
     sub = session.declare_subscriber(keys.replay_stats, lambda s: got.append(s.payload.to_bytes()))
