@@ -42,8 +42,9 @@ class _ActorCount:
 class _ReplayCounters:
     """The replay's cumulative inserted and sampled counters across its restarts.
 
-    A replay restarted from its snapshot counts from the snapshot's values again (from 0
-    when it had none): what it had accepted since then is lost, and counted so.
+    Each replay process has an incarnation of its own and counts on from its snapshot's
+    values (``inserted_at_start``): what its predecessor accepted after those is lost,
+    and counted so.
     """
 
     def __init__(self, carried: dict | None = None) -> None:
@@ -51,16 +52,23 @@ class _ReplayCounters:
         self.lost = carried.get("lost", 0)  # transitions accepted, then lost with a replay restart
         self.restarts = carried.get("restarts", 0)
         self.sampled_before = carried.get("sampled_before", 0)
-        self.last: tuple[int, int] | None = None  # (inserted, sampled) last heard
+        self.incarnation = carried.get("incarnation", 0)  # 0: none heard yet
+        last = carried.get("last")
+        self.last: tuple[int, int] | None = tuple(last) if last else None  # (inserted, sampled)
 
-    def update(self, inserted: int, sampled: int) -> bool:
-        """Takes the replay's counters; True when they show that it restarted."""
-        restarted = self.last is not None and inserted < self.last[0]
-        if restarted:
-            self.lost += self.last[0] - inserted
-            self.sampled_before += self.last[1] - sampled
-            self.restarts += 1
-        self.last = (inserted, sampled)
+    def update(self, stats: ReplayStats) -> bool | None:
+        """Takes the replay's stats: True when they come from a restarted replay, None when
+        from a departed one (late), False otherwise."""
+        if stats.incarnation < self.incarnation:
+            return None
+        restarted = stats.incarnation > self.incarnation and self.incarnation > 0
+        if restarted and self.last is not None:
+            # Never negative: a learner that was down too missed what the old one accepted.
+            self.lost += max(0, self.last[0] - stats.inserted_at_start)
+            self.sampled_before += max(0, self.last[1] - stats.sampled_at_start)
+        self.restarts += restarted
+        self.incarnation = stats.incarnation
+        self.last = (stats.inserted, stats.sampled)
         return restarted
 
     @property
@@ -72,7 +80,8 @@ class _ReplayCounters:
         return (self.last[1] if self.last else 0) + self.sampled_before
 
     def carried(self) -> dict:
-        return {"lost": self.lost, "restarts": self.restarts, "sampled_before": self.sampled_before}
+        return {"lost": self.lost, "restarts": self.restarts, "sampled_before": self.sampled_before,
+                "incarnation": self.incarnation, "last": list(self.last) if self.last else None}
 
 
 class Monitor:
@@ -122,7 +131,10 @@ class Monitor:
     def _on_replay(self, msg: ReplayStats, _where: str) -> None:
         with self._lock:
             lost_before = self.replay_counters.lost
-            if self.replay_counters.update(msg.inserted, msg.sampled):
+            restarted = self.replay_counters.update(msg)
+            if restarted is None:
+                return
+            if restarted:
                 log.warning("the replay restarted with %d transitions: %d accepted since its "
                             "last snapshot are lost (%d in this run)", msg.size,
                             self.replay_counters.lost - lost_before, self.replay_counters.lost)

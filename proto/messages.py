@@ -144,12 +144,13 @@ Credit = build("Credit", "credit", 1, SMALL_BYTES,
     Field("granted", Bool(), "insert now, or wait and ask again"),
 ])
 
-ReplayStats = build("ReplayStats", "replay_stats", 2, STATS_BYTES,
+ReplayStats = build("ReplayStats", "replay_stats", 3, STATS_BYTES,
         "The replay's cumulative counters, published about once a second.", [
     Field("size", Int(), "transitions that can be sampled"),
     Field("capacity", Int(), "transitions it keeps at most"),
-    Field("inserted", Int(), "transitions accepted since start"),
-    Field("sampled", Int(), "transitions handed out in batches since start"),
+    Field("inserted", Int(), "transitions accepted in the run (a restarted replay counts on "
+          "from its snapshot's count)"),
+    Field("sampled", Int(), "transitions handed out in batches in the run (likewise)"),
     Field("rejected", Counts(), "payloads refused, per reason", {}),
     Field("actors", Counts(nested=True), "per actor id seen in the last 60 s: `chunks`, "
           "`lost`, `duplicated`, `out_of_order`, `restarts` (new incarnations after the "
@@ -158,6 +159,12 @@ ReplayStats = build("ReplayStats", "replay_stats", 2, STATS_BYTES,
     Field("priorities_updated", Int(), "transitions whose priority the learner set", 0),
     Field("streams", Counts(), "`chunks`, `lost`, `duplicated`, `out_of_order`, `restarts` "
           "summed over every actor id ever seen", {}),
+    Field("incarnation", Int(), "the replay process's life: its start time in ns since the "
+          "Unix epoch, larger than every earlier one; a new one means a restart: what the "
+          "previous one had accepted beyond the new one's `inserted_at_start` is lost", 0),
+    Field("inserted_at_start", Int(), "`inserted` when this incarnation started (its "
+          "snapshot's count, 0 without one)", 0),
+    Field("sampled_at_start", Int(), "`sampled` when this incarnation started", 0),
 ])
 
 

@@ -103,8 +103,9 @@ class Replay:
         self.rng = np.random.default_rng(settings.seed)
         self.rejections = Rejections("replay")
         self.streams: dict[str, _ActorStream] = {}
-        self.inserted = 0
-        self.sampled = 0
+        self.incarnation = time.time_ns()
+        self.inserted = self.inserted_at_start = 0
+        self.sampled = self.sampled_at_start = 0
         self.waits = {"sample": 0, "insert": 0}  # requests the rate limiter told to wait
         self.priorities_updated = 0
         self._lock = threading.Lock()
@@ -155,7 +156,10 @@ class Replay:
                                rate_limited=dict(self.waits),
                                priorities_updated=self.priorities_updated,
                                streams={c: sum(getattr(s, c) for s in self.streams.values())
-                                        for c in _ActorStream.COUNTERS})
+                                        for c in _ActorStream.COUNTERS},
+                               incarnation=self.incarnation,
+                               inserted_at_start=self.inserted_at_start,
+                               sampled_at_start=self.sampled_at_start)
 
     def save(self, path: Path) -> None:
         with self._lock:
@@ -166,7 +170,8 @@ class Replay:
     def load(self, path: Path) -> None:
         with self._lock:
             extra = self.table.load(path)
-            self.inserted, self.sampled = extra["inserted"], extra["sampled"]
+            self.inserted = self.inserted_at_start = extra["inserted"]
+            self.sampled = self.sampled_at_start = extra["sampled"]
             self.streams = {k: _ActorStream.from_dict(v) for k, v in extra["streams"].items()}
 
 

@@ -121,6 +121,7 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         figures["replay back s"] = time.monotonic() - killed
         lost = wait_for(lambda: [r for r in run.rows() if r["replay_lost_transitions"] > 0], 20, 0.5)
         assert lost, "the transitions lost with the replay were not counted"
+        assert lost[-1]["replay_restarts"] == 1
         figures["transitions lost"] = lost[-1]["replay_lost_transitions"]
         assert lost[-1]["replay_lost_transitions"] <= inserted
 

@@ -108,6 +108,43 @@ def test_policy_lag_counts_live_actors_only():
     assert monitor.snapshot(weights_version=41)["policy_lag"] == 1
 
 
+def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_path):
+    from bench.common import random_chunks
+    from learner.monitor import Monitor
+    settings = ReplaySettings(capacity=1000, min_size=10, samples_per_insert=0, snapshot_interval_s=0)
+    old = Replay(settings)
+    chunks = random_chunks("a", 6, steps=10)
+    for chunk in [next(chunks) for _ in range(3)]:
+        old.insert(chunk)
+    old.save(tmp_path / "replay.npz")
+    kept = old.inserted
+    for chunk in chunks:
+        old.insert(chunk)  # 30 more, after the snapshot: lost with the restart
+    monitor = Monitor()
+    monitor._on_replay(old.stats(), "")
+    new = Replay(settings)
+    new.load(tmp_path / "replay.npz")
+    restarted = new.stats()
+    assert restarted.incarnation > old.stats().incarnation
+    assert restarted.inserted_at_start == restarted.inserted == kept
+    # Actors refill it before the learner hears it (a loaded machine): its counter is
+    # past the old one, and the restart is still told and its loss counted.
+    for chunk in random_chunks("b", 5, steps=10):
+        new.insert(chunk)
+    assert new.stats().inserted > old.stats().inserted
+    monitor._on_replay(new.stats(), "")
+    monitor._on_replay(old.stats(), "")  # the departed one's last stats, late: ignored
+    row = monitor.snapshot(weights_version=1)
+    lost = old.inserted - kept
+    assert (row["replay_restarts"], row["replay_lost_transitions"]) == (1, lost) and lost > 0
+    assert row["transitions"] == new.inserted + lost, "every transition accepted, stored or lost"
+    # A restarted learner carries the counters on, the replay's incarnation with them.
+    again = Monitor(monitor.carried())
+    again._on_replay(new.stats(), "")
+    assert again.snapshot(weights_version=1)["transitions"] == new.inserted + lost
+    assert again.replay_counters.restarts == 1
+
+
 def test_a_restarted_learner_waits_for_the_live_actors_own_versions():
     import threading
 
