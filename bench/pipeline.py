@@ -3,7 +3,8 @@ distributed system, against the same work done in one place, measured in the sam
 
 solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
            (actor.env) stepped by the actor's EpsilonGreedy chooser (actor.service; epsilon
-           0.1 as an actor starts); steps/s summed over the N.
+           0.1 as an actor starts) over the learner's default network (dueling) with its
+           initial weights; steps/s summed over the N.
 baseline   the same N loops beside a plain in-process learner loop (random batches from a
            local replay table, the learner's default network, batch and threads) training
            flat out: the same work as the distributed system, in one place. Each loop of
@@ -14,22 +15,24 @@ processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert
            lasts until the learner trains ("distributed" in the JSON line).
 no_training  the same, but the replay never serves a batch, so the learner takes no
            gradient step: what publishing, routing and inserting cost the actors alone.
-pinned     baseline and processes again, each side held to the same CPUs in both layouts:
-           the learner on the first CPU, the actors (their browsers too) on the others.
-           The replay and the router, which only the distributed system has, run on any
-           CPU, so their cost falls on both sides. Unpinned, the kernel splits the cores
-           between learning and acting differently in the two layouts (autogroup shares
-           them by session, and the layouts have different sessions), and each ratio alone
-           measures that split as much as distribution.
+pinned     baseline and processes, each side held to the same CPUs in both layouts: the
+           learner on the first CPU, the actors (their browsers too) on the others; the
+           replay and the router, which only the distributed system has, on any CPU, so
+           their cost falls on both sides. --pairs baseline and processes runs in turn.
+           Unpinned (--unpinned), the kernel splits the cores between learning and acting
+           differently in the two layouts (autogroup shares them by session, and the
+           layouts have different sessions), and each ratio alone measures that split as
+           much as distribution.
 shipped    the same with the replay's default rate limiter (2 samples per insert), as
            `dino up` runs: env steps/s, updates/s and the samples per insert achieved.
 compose    the same stack through docker compose (--scale actor=N), with --compose; the
            images must build (docker/local-context.sh --wheel where no PyTorch index is
            reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
 
-Each figure is the median of --rounds spans. The target is ``keeps_of_baseline``, pinned:
-distributed (processes) over baseline, env steps/s and updates/s both >= 0.9; the same
-ratios unpinned are given beside it. The final line is JSON.
+Each figure is the median of --rounds spans (of every pair's, for the pinned layouts). The
+target is ``keeps_of_baseline``: the median over the pinned pairs of distributed over
+baseline, env steps/s and updates/s both >= 0.9 (each pair's in ``keeps_of_baseline_per_pair``).
+The final line is JSON.
 """
 from __future__ import annotations
 
@@ -82,11 +85,17 @@ def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results)
     import torch
 
     from actor.env import ChromeDinoEnv
+    from actor.inference import GreedyQ
     from actor.service import EpsilonGreedy
+    from learner.settings import LearnerSettings
+    from proto.architecture import initial_parameters
 
     torch.set_num_threads(1)
     env = ChromeDinoEnv()
-    policy = EpsilonGreedy(int(env.action_space.n), EPSILON, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    policy = EpsilonGreedy(int(env.action_space.n), EPSILON, rng)
+    # The network the distributed actors act with: the learner's (dueling by default).
+    policy.greedy = GreedyQ(initial_parameters(policy.n_actions, LearnerSettings().dueling, rng))
     try:
         obs, _ = env.reset(seed=seed)
         for r in range(rounds):
@@ -340,6 +349,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="length of one span")
     parser.add_argument("--warmup-timeout-s", type=float, default=60.0,
                         help="longest wait for the learner to start training before measuring")
+    parser.add_argument("--pairs", type=int, default=3,
+                        help="pinned baseline and distributed runs, in turn: the target is the "
+                             "median of each pair's ratio")
+    parser.add_argument("--unpinned", action="store_true",
+                        help="measure both layouts unpinned too (the kernel's own split)")
     parser.add_argument("--compose", action="store_true", help="measure the compose stack too")
     args = parser.parse_args(argv)
     counts = [int(a) for a in args.actors.split(",")]
@@ -349,21 +363,29 @@ def main(argv: list[str] | None = None) -> int:
         compose = Compose()
         print("bench pipeline: building the images (cached after the first time)", file=sys.stderr)
         compose.build()
-    kinds = ("solo", "baseline", "processes", "baseline_pinned", "processes_pinned",
+    kinds = ("solo", "baseline_pinned", "processes_pinned", "baseline", "processes",
              "no_training", "shipped", "compose")
     steps: dict[str, dict] = {k: {} for k in kinds}
     updates: dict[str, dict] = {k: {} for k in kinds}
     ratio: dict[str, dict] = {k: {} for k in kinds}
+    pair_keeps: dict[str, dict] = {"env_steps": {}, "updates": {}}
     try:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
-            runs = {"solo": (*solo(n, r, s), []),
-                    "baseline": (*solo(n, r, s, learner=True), []),
-                    "processes": processes(n, r, s, w),
-                    "baseline_pinned": (*solo(n, r, s, learner=True, pinned=True), []),
-                    "processes_pinned": processes(n, r, s, w, pinned=True),
-                    "no_training": processes(n, r, s, w, training=False),
-                    "shipped": processes(n, r, s, w, shipped=True)}
+            runs = {"solo": (*solo(n, r, s), [])}
+            # Pairs in turn, so that a slow minute of the machine falls on both sides.
+            pairs = [((*solo(n, r, s, learner=True, pinned=True), []),
+                      processes(n, r, s, w, pinned=True)) for _ in range(args.pairs)]
+            for i, kind in enumerate(("baseline_pinned", "processes_pinned")):
+                runs[kind] = tuple(sum((list(pair[i][j]) for pair in pairs), []) for j in range(3))
+            for j, figure in enumerate(("env_steps", "updates")):
+                pair_keeps[figure][str(n)] = [round(median(d[j]) / median(b[j]), 3)
+                                              for b, d in pairs if median(b[j])]
+            if args.unpinned:
+                runs["baseline"] = (*solo(n, r, s, learner=True), [])
+                runs["processes"] = processes(n, r, s, w)
+            runs["no_training"] = processes(n, r, s, w, training=False)
+            runs["shipped"] = processes(n, r, s, w, shipped=True)
             if compose is not None:
                 runs["compose"] = compose_stack(compose, n, r, s, w)
             for kind, (rates, kind_updates, kind_ratios) in runs.items():
@@ -375,7 +397,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bench pipeline: {n} actor(s): " + ", ".join(
                 f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}"
                 + (f" ({median(u):.1f} updates/s)" if any(u) else "")
-                for k, (v, u, _) in runs.items()), file=sys.stderr)
+                for k, (v, u, _) in runs.items()) + f"; pinned pairs keep {pair_keeps}",
+                file=sys.stderr)
     finally:
         if compose is not None:
             compose.close()
@@ -390,8 +413,9 @@ def main(argv: list[str] | None = None) -> int:
           "samples_per_insert": {k: v or None for k, v in ratio.items()},
           # The target: the distributed system keeps >= 90% of the same work done in one
           # place on the same machine, env steps and updates both, each side on the same CPUs.
-          "keeps_of_baseline": {"env_steps": share(steps, "processes_pinned", "baseline_pinned"),
-                                "updates": share(updates, "processes_pinned", "baseline_pinned")},
+          "keeps_of_baseline": {f: {n: median(v) for n, v in per_n.items()}
+                                for f, per_n in pair_keeps.items()},
+          "keeps_of_baseline_per_pair": pair_keeps,
           "keeps_of_baseline_unpinned": {"env_steps": share(steps, "processes", "baseline"),
                                          "updates": share(updates, "processes", "baseline")},
           "pinned_cpus": {k: sorted(v) for k, v in role_cpus(True).items() if v},
