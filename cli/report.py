@@ -7,6 +7,7 @@ figures in ``<out>/``. Every number comes from the run folders' files; none is t
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections import Counter
 from pathlib import Path
@@ -70,6 +71,37 @@ def table_1(groups: dict[str, list[Run]]) -> str:
             f"{_spread(col('episodes'))} | {_spread(col('avg_length'), 1)} | "
             f"{_spread(col('wall_min'), 1)} | {_spread(col('env_steps'))} | {eval_cells} |")
     return "\n".join(rows)
+
+
+README_BLOCK = re.compile(r"(<!-- results -->\n).*?(<!-- /results -->)", re.S)
+"""Where ``--readme`` writes the short results table."""
+
+
+def readme_table(groups: dict[str, list[Run]]) -> str:
+    """The short table of the README: each configuration beside the paper's best."""
+    rows = ["| configuration | preset | seeds | env steps | wall time (min) | training max score | "
+            "greedy evaluation: mean, max, episodes at the cap |",
+            "|---|---|---|---|---|---|---|",
+            "| the paper's DDQN, about 8 hours | - | 1 | 260,861 | - | 2,800 | - |"]
+    for label, runs in groups.items():
+        s = [run_summary(r) for r in runs]
+        evals = [x for x in s if x["eval_mean"] is not None]
+        greedy = (f"{_spread([x['eval_mean'] for x in evals])}, {max(x['eval_max'] for x in evals):,}, "
+                  f"{sum(x['eval_capped'] for x in evals)} of {sum(x['eval_episodes'] for x in evals)}"
+                  if evals else "-")
+        rows.append(f"| {label} | {', '.join(sorted({r.preset for r in runs}))} | {len(runs)} | "
+                    f"{_spread([x['env_steps'] for x in s])} | {_spread([x['wall_min'] for x in s], 1)} | "
+                    f"{_spread([x['max_score'] for x in s])} | {greedy} |")
+    return "\n".join(rows) + "\n"
+
+
+def write_readme_table(runs: list[Run], readme: Path) -> None:
+    text = readme.read_text()
+    if not README_BLOCK.search(text):
+        raise ValueError(f"{readme} has no <!-- results --> ... <!-- /results --> block to "
+                         f"write the table into")
+    table = readme_table(group(runs))
+    readme.write_text(README_BLOCK.sub(lambda m: m.group(1) + table + m.group(2), text))
 
 
 def per_run_table(runs: list[Run]) -> str:
@@ -179,17 +211,34 @@ def write_report(runs: list[Run], out: Path) -> Path:
     return md
 
 
+def _run_folders(paths: list[str]) -> list[Path]:
+    """Each path that is a run folder, and the run folders inside each that is not (in name
+    order; a folder there without metrics.jsonl, such as results/best, is no run)."""
+    out = []
+    for path in map(Path, paths):
+        inside = sorted(p.parent for p in path.glob("*/metrics.jsonl"))
+        out += inside if inside and not (path / "metrics.jsonl").exists() else [path]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="dino report", description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders (runs/<run> or results/<run>)")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                   help="run folders (runs/<run> or results/<run>), or a folder of them (results/)")
     p.add_argument("--out", default="docs/results",
                    help="folder of the figures; the report is <out>.md (default: docs/results)")
+    p.add_argument("--readme", metavar="PATH",
+                   help="also rewrite the short results table between <!-- results --> and "
+                        "<!-- /results --> in this file (README.md)")
     args = p.parse_args(argv)
     try:
-        runs = [Run.load(path) for path in args.runs]
+        runs = [Run.load(path) for path in _run_folders(args.runs)]
+        if args.readme:
+            write_readme_table(runs, Path(args.readme))
     except (OSError, ValueError, KeyError) as exc:
         print(f"dino report: error: {exc}", file=sys.stderr)
         return 2
     md = write_report(runs, Path(args.out))
-    print(f"wrote {md} and its figures in {args.out}/")
+    print(f"wrote {md} and its figures in {args.out}/" + (f", and the table in {args.readme}"
+                                                         if args.readme else ""))
     return 0

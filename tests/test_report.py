@@ -96,3 +96,20 @@ def test_one_seed_each_decides_nothing(tmp_path):
 def test_report_rejects_a_folder_that_is_no_run(tmp_path, capsys):
     assert main([str(tmp_path)]) == 2
     assert "no metrics.jsonl" in capsys.readouterr().err
+
+
+def test_the_readme_table_is_rewritten_from_the_runs(tmp_path, capsys):
+    runs = [_run(tmp_path, "dqn-0", "dqn", 0, 900, eval_mean=500),
+            _run(tmp_path, "dqn-1", "dqn", 1, 1100, eval_mean=700)]
+    readme = tmp_path / "README.md"
+    readme.write_text("# x\n\n<!-- results -->\n| stale | row |\n<!-- /results -->\n\nafter\n")
+    (tmp_path / "best").mkdir()  # a folder beside the runs that is no run: passed over
+    assert main([str(tmp_path), "--out", str(tmp_path / "results"), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert "stale" not in text and text.endswith("<!-- /results -->\n\nafter\n")
+    assert "| dqn | paper | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 1,000 ± 100 | 600 ± 100, 710, 0 of 4 |" in text
+    # A file without the block is refused, and keeps what it says.
+    readme.write_text("no block\n")
+    assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results"),
+                                          "--readme", str(readme)]) == 2
+    assert "no <!-- results -->" in capsys.readouterr().err and readme.read_text() == "no block\n"
