@@ -130,7 +130,8 @@ services:
     # Each replica is one headless Chromium, about one core. `--scale actor=N` overrides this.
     deploy:
       replicas: ${DINO_ACTORS:-1}
-    # No DINO_ID: each replica's id is <container hostname>-<pid>, unique in the run.
+    # No DINO_ID: each replica's id is its container's hostname (the image's default),
+    # unique in the run and the same when that container starts again.
     secrets: [actor]
     environment:
       - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}

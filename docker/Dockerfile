@@ -118,4 +118,6 @@ COPY --from=app /app /app
 USER 10001:10001
 HEALTHCHECK --interval=30s --timeout=5s --start-period=90s CMD ["dino-healthcheck", "connected", "7447", "process", "chromium"]
 ENTRYPOINT ["/usr/bin/tini", "--"]
-CMD ["dino", "actor"]
+# The id is the container's hostname: unique among replicas, and the same when the container
+# is started again (its pid need not be: a health check may run first).
+CMD ["sh", "-c", "DINO_ID=\"${DINO_ID:-$(hostname)}\" exec dino actor"]

@@ -3,7 +3,8 @@
 ``runs/<run>/checkpoints/learner.pt`` holds everything the learner needs to go on
 (networks, optimizer, counters, weights version, what it knew of the fleet);
 ``weights.msgpack`` beside it is the online network as a Weights message, the form
-any policy consumer (an actor, ``dino eval``) reads.
+any policy consumer (an actor, ``dino eval``) reads; ``weights_version`` the newest version
+published, recorded at each broadcast.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from proto.runs import WEIGHTS_FILE
 from .trainer import Trainer
 
 STATE_FILE = "learner.pt"
+VERSION_FILE = "weights_version"
 
 
 class CheckpointError(RuntimeError):
@@ -30,13 +32,29 @@ def checkpoint_dir(runs_dir: str, run: str) -> Path:
     return Path(runs_dir) / run / "checkpoints"
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
+def _write_atomic(path: Path, data: bytes, durable: bool = True) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
     os.replace(tmp, path)  # readers see the old file or the new one, never half of one
+
+
+def record_version(directory: Path, version: int) -> None:
+    """Written before each broadcast: a learner killed between two checkpoints goes on above
+    every version it published, even one no actor took. A killed process loses nothing
+    the kernel holds, so this needs no fsync (only a crash of the machine could lose it)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    _write_atomic(directory / VERSION_FILE, str(version).encode(), durable=False)
+
+
+def recorded_version(directory: Path) -> int:
+    try:
+        return int((directory / VERSION_FILE).read_text())
+    except (OSError, ValueError):
+        return 0
 
 
 def save(directory: Path, trainer: Trainer, weights_version: int, fleet: dict) -> None:

@@ -95,14 +95,16 @@ class Prefetcher:
 class WeightsBroadcaster:
     """Publishes each new version and answers requests for the latest one."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, version: int) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, version: int, ckpt_dir: Path) -> None:
         self.version = version
+        self._ckpt_dir = ckpt_dir
         self._latest: bytes | None = None
         self._pub = newest_publisher(session, keys.weights)
         self._queryable = session.declare_queryable(keys.weights_latest, self._answer)
 
     def publish(self, net: QNetwork) -> None:
         self.version += 1
+        checkpoint.record_version(self._ckpt_dir, self.version)
         payload = encode(to_weights(net, self.version))
         self._latest = payload
         self._pub.put(payload)
@@ -125,10 +127,13 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
     with open_client(settings.router, credentials=settings.credentials) as session:
         monitor.attach(session, keys)
         heard = monitor.newest_policy_version(wait_s=3.0)
-        if heard > restored.get("weights_version", 0):
-            log.info("actors act with weights v%d, newer than the checkpoint's v%d: versions "
-                     "go on from v%d", heard, restored.get("weights_version", 0), heard + 1)
-        weights = WeightsBroadcaster(session, keys, max(heard, restored.get("weights_version", 0)))
+        published = checkpoint.recorded_version(ckpt_dir)
+        newest = max(heard, published, restored.get("weights_version", 0))
+        if newest > restored.get("weights_version", 0):
+            log.info("weights v%d were published (actors act with v%d), newer than the "
+                     "checkpoint's v%d: versions go on from v%d", published, heard,
+                     restored.get("weights_version", 0), newest + 1)
+        weights = WeightsBroadcaster(session, keys, newest, ckpt_dir)
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
         priorities_pub = reliable_publisher(session, keys.priorities)

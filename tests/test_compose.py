@@ -182,8 +182,8 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
         rows = wait_for(three_and_growing, timeout_s=180, every_s=2)
         assert rows, f"3 actors, env steps growing: {learner_lines()[-10:]}"
 
-        # kill -9 of an actor: podman starts the same container again, with the same hostname
-        # and pid, so the same actor id. Its chunks are a new stream, every one stored.
+        # kill -9 of an actor: podman starts the same container again, with the same hostname,
+        # so the same actor id. Its chunks are a new stream, every one stored.
         volume = Path(_run(["podman", "volume", "inspect", "--format", "{{.Mountpoint}}",
                             f"{project}_runs"]).stdout.strip())
         metrics = volume / "dino" / "metrics.jsonl"

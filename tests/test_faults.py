@@ -109,7 +109,8 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         assert wait_for(lambda: [v for v in versions[-5:] if v > before], 40, 0.2), \
             f"no new weights after the learner's restart; last {versions[-5:]}"
         figures["learner back s"] = time.monotonic() - killed
-        assert all(b > a for a, b in zip(versions, versions[1:])), "a weights version went backwards"
+        backwards = [i for i, (a, b) in enumerate(zip(versions, versions[1:])) if b <= a]
+        assert not backwards, f"a weights version went backwards: {versions[max(0, backwards[0] - 3):backwards[0] + 4]}"
         assert run.said("learner resumed")
 
         # The replay: back from its snapshot; what it lost is counted, the learner says so.

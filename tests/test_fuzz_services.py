@@ -44,9 +44,10 @@ def _valid() -> dict[str, dict]:
         "actor_status": {"t": "actor_status", "v": 2, "actor": ME, "incarnation": 1,
                          "env_steps": 10, "episodes": 1, "policy_version": 1, "epsilon": 0.1,
                          "rejected": {}, "waited_s": 0.0},
-        "replay_stats": {"t": "replay_stats", "v": 2, "size": 1, "capacity": 10, "inserted": 1,
+        "replay_stats": {"t": "replay_stats", "v": 3, "size": 1, "capacity": 10, "inserted": 1,
                          "sampled": 0, "rejected": {}, "actors": {}, "rate_limited": {},
-                         "priorities_updated": 0, "streams": {}},
+                         "priorities_updated": 0, "streams": {}, "incarnation": 1,
+                         "inserted_at_start": 0, "sampled_at_start": 0},
         "weights": {"t": "weights", "v": 1, "version": 10**9, "arch": "tiny",
                     "tensors": {"w": ["<f4", [2, 3], tensor]}, "checksum": zlib.crc32(tensor)},
         "progress": {"t": "progress", "v": 1, "env_steps": 10, "epsilon": 0.1, "weights_version": 1},
@@ -140,8 +141,10 @@ def test_hostile_payloads_on_every_key_while_training(tmp_path, router_endpoint)
             # Counted while the session is open: closing it would drop what it still holds.
             row = wait_for(counted, 60)
             final = last()
-        assert row, {"expected": expected, "replay": final["replay_rejected"],
-                     "learner": final["rejected"], "actor": final["actors_rejected"]}
+        got = {"replay": final["replay_rejected"], "learner": final["rejected"],
+               "actor": final["actors_rejected"]}
+        assert row, {s: {"missing": dict(expected[s] - Counter(got[s])),
+                         "extra": dict(Counter(got[s]) - expected[s])} for s in expected}
         assert up.poll() is None, "dino up stopped"
         assert row["actors_alive"] == 1 and row["updates"] > before["updates"]
         assert all(math.isfinite(row[k]) for k in ("loss", "q_values", "env_steps_per_s", "updates_per_s"))

@@ -77,6 +77,36 @@ def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
     assert "settings" in "".join(events.Tags()["tensors"]), "settings recorded as text"
 
 
+def test_a_killed_learner_goes_on_above_every_version_it_published(tmp_path, router_endpoint):
+    """Killed after broadcasts that no checkpoint holds and no actor acts with (this actor
+    always says v1), a restarted learner still never repeats a version."""
+    run = "kill"
+    common = ["--router", router_endpoint, "--run", run]
+    learner_args = ["learner", *common, "--runs-dir", str(tmp_path), "--resume", "auto",
+                    "--weights-every", "5", "--checkpoint-every", "40", "--checkpoint-interval-s", "0"]
+    router = dino("router", "--listen", router_endpoint, "--auth", "off")
+    replay = dino("replay", *common, "--min-size", "100", "--snapshot-interval-s", "0")
+    learner = dino(*learner_args)
+    versions: list[int] = []
+    try:
+        with SyntheticActor(router_endpoint, run), open_client(router_endpoint) as s:
+            s.declare_subscriber(Keys(run).weights,
+                                 lambda m: versions.append(decode(m.payload.to_bytes(), Weights).version))
+            # Past the checkpoint at 40 updates, and 2 or more broadcasts beyond it.
+            assert wait_for(lambda: versions and versions[-1] >= 40 // 5 + 3, 120), versions
+            learner.kill()
+            learner.communicate()
+            before = list(versions)
+            learner = dino(*learner_args)
+            assert wait_for(lambda: len(versions) > len(before), 60), "no weights after the restart"
+    finally:
+        for proc in (learner, replay, router):
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert versions[len(before)] > max(before), (before[-3:], versions[len(before):][:3])
+
+
 def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
     run = "per"
     common = ["--router", router_endpoint, "--run", run]
