@@ -115,16 +115,25 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
 
         # The replay: back from its snapshot; what it lost is counted, the learner says so.
         assert wait_for(lambda: (tmp_path / "faults" / "replay" / "replay.npz").is_file(), 30, 0.5)
-        inserted = stats[-1].inserted
+        old = stats[-1].incarnation
         killed = _kill(run.service("replay"))
         assert wait_for(lambda: run.said("no replay answers"), 15, 0.2)
         assert wait_for(lambda: run.said("the replay answers again"), 40, 0.2)
         figures["replay back s"] = time.monotonic() - killed
-        lost = wait_for(lambda: [r for r in run.rows() if r["replay_lost_transitions"] > 0], 20, 0.5)
-        assert lost, "the transitions lost with the replay were not counted"
-        assert lost[-1]["replay_restarts"] == 1
-        figures["transitions lost"] = lost[-1]["replay_lost_transitions"]
-        assert lost[-1]["replay_lost_transitions"] <= inserted
+        told = wait_for(lambda: [r for r in run.rows() if r["replay_restarts"] > 0], 20, 0.5)
+        assert told, "the learner did not tell the replay's restart"
+        assert told[-1]["replay_restarts"] == 1
+        # What it lost is what the old one had accepted beyond the snapshot the new one
+        # started from, as this observer heard the same stats: equal within one second's
+        # inserts (the learner's last stats of the old one may be a second older than ours).
+        before = [x for x in stats if x.incarnation == old]
+        after = wait_for(lambda: next((x for x in stats if x.incarnation > old), None), 10, 0.1)
+        assert after, "no stats of the restarted replay heard"
+        heard = before[-1].inserted - after.inserted_at_start
+        second = max(b.inserted - a.inserted for a, b in zip(before, before[1:]))
+        lost = told[-1]["replay_lost_transitions"]
+        figures["transitions lost"] = lost
+        assert 0 <= lost <= before[-1].inserted and abs(lost - max(0, heard)) <= second, (lost, heard, second)
 
         # The router: every service reconnects by itself; chunks lost are counted by seq.
         assert wait_for(lambda: stats[-1].actors.get("actor-0", {}).get("chunks", 0) > 3, 30, 0.2)
