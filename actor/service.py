@@ -31,10 +31,12 @@ class EpsilonGreedy:
     so an actor follows whichever network the learner trains.
     """
 
-    def __init__(self, n_actions: int, epsilon: float, rng: np.random.Generator) -> None:
+    def __init__(self, n_actions: int, epsilon: float, rng: np.random.Generator,
+                 dueling: bool = False) -> None:
         self.n_actions = n_actions
-        self.arch = architecture_id(n_actions)
-        self.params = initial_parameters(n_actions, False, rng)  # until the first weights come
+        # Random weights of this architecture until the first weights come.
+        self.arch = architecture_id(n_actions, dueling)
+        self.params = initial_parameters(n_actions, dueling, rng)
         self.greedy = GreedyQ(self.params)
         self.archs = {architecture_id(n_actions, dueling) for dueling in (False, True)}
         self.version = 0

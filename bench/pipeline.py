@@ -85,17 +85,14 @@ def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results)
     import torch
 
     from actor.env import ChromeDinoEnv
-    from actor.inference import GreedyQ
     from actor.service import EpsilonGreedy
     from learner.settings import LearnerSettings
-    from proto.architecture import initial_parameters
 
     torch.set_num_threads(1)
     env = ChromeDinoEnv()
-    rng = np.random.default_rng(seed)
-    policy = EpsilonGreedy(int(env.action_space.n), EPSILON, rng)
     # The network the distributed actors act with: the learner's (dueling by default).
-    policy.greedy = GreedyQ(initial_parameters(policy.n_actions, LearnerSettings().dueling, rng))
+    policy = EpsilonGreedy(int(env.action_space.n), EPSILON, np.random.default_rng(seed),
+                           dueling=LearnerSettings().dueling)
     try:
         obs, _ = env.reset(seed=seed)
         for r in range(rounds):

@@ -73,3 +73,11 @@ def test_follows_a_dueling_network_and_acts_greedily_in_it():
     with torch.no_grad():
         expected = dueling(torch.from_numpy(stacks)).argmax(dim=1).tolist()
     assert [policy.act(s) for s in stacks] == expected
+
+
+def test_its_initial_random_weights_are_of_the_architecture_asked_for():
+    plain = EpsilonGreedy(3, 0.0, np.random.default_rng(0))
+    dueling = EpsilonGreedy(3, 0.0, np.random.default_rng(0), dueling=True)
+    assert plain.arch == QNetwork(3).arch and dueling.arch == QNetwork(3, dueling=True).arch
+    assert dueling.params.keys() == _params(QNetwork(3, dueling=True)).keys()
+    assert dueling.act(np.zeros((4, 80, 80), np.uint8)) in (0, 1, 2)
