@@ -17,8 +17,11 @@ import numpy as np
 from .runs import Run, group
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
+PAPER_DDQN = {"timesteps": 260_861, "max score": 2_800}
+"""The paper's best run (its Table 1), beside ours in the README's short table."""
 PAPER_TABLE_1 = ("| | Expected SARSA | DQN | DDQN |\n|---|---|---|---|\n"
-                 "| timesteps | 300,990 | 429,400 | 260,861 |\n| max score | 405 | 2,351 | 2,800 |\n"
+                 f"| timesteps | 300,990 | 429,400 | {PAPER_DDQN['timesteps']:,} |\n"
+                 f"| max score | 405 | 2,351 | {PAPER_DDQN['max score']:,} |\n"
                  "| episodes | 4,114 | 2,295 | 2,647 |\n"
                  "| avg episode length (steps) | 73.16 | 187.10 | 98.54 |")
 
@@ -52,6 +55,19 @@ def run_summary(run: Run) -> dict:
     }
 
 
+def _evaluation(summaries: list[dict]) -> dict | None:
+    """The greedy evaluations of a configuration's seeds: mean and std over seeds, the best
+    episode, and how many episodes the step cap ended; None without any."""
+    evals = [x for x in summaries if x["eval_mean"] is not None]
+    if not evals:
+        return None
+    return {"mean": _spread([x["eval_mean"] for x in evals]),
+            "std": _spread([x["eval_std"] for x in evals]),
+            "max": f"{max(x['eval_max'] for x in evals):,}",
+            "capped": f"{sum(x['eval_capped'] for x in evals)} of "
+                      f"{sum(x['eval_episodes'] for x in evals)}"}
+
+
 def table_1(groups: dict[str, list[Run]]) -> str:
     rows = ["| configuration | seeds | preset | timesteps to max score | max score | episodes | "
             "avg episode length | wall time (min) | env steps | greedy eval mean | eval std | "
@@ -60,11 +76,8 @@ def table_1(groups: dict[str, list[Run]]) -> str:
     for label, runs in groups.items():
         s = [run_summary(r) for r in runs]
         col = lambda k: [x[k] for x in s]  # noqa: E731
-        evals = [x for x in s if x["eval_mean"] is not None]
-        capped = (f"{sum(x['eval_capped'] for x in evals)} of {sum(x['eval_episodes'] for x in evals)}"
-                  if evals else "-")
-        eval_cells = (f"{_spread(col('eval_mean'))} | {_spread(col('eval_std'))} | "
-                      f"{max(x['eval_max'] for x in evals):,} | {capped}") if evals else "- | - | - | -"
+        ev = _evaluation(s)
+        eval_cells = " | ".join(ev.values()) if ev else "- | - | - | -"
         rows.append(
             f"| {label} | {len(runs)} | {', '.join(sorted({r.preset for r in runs}))} | "
             f"{_spread(col('timesteps_to_max'))} | {_spread(col('max_score'))} | "
@@ -82,13 +95,12 @@ def readme_table(groups: dict[str, list[Run]]) -> str:
     rows = ["| configuration | preset | seeds | env steps | wall time (min) | training max score | "
             "greedy evaluation: mean, max, episodes at the cap |",
             "|---|---|---|---|---|---|---|",
-            "| the paper's DDQN, about 8 hours | - | 1 | 260,861 | - | 2,800 | - |"]
+            f"| the paper's DDQN, about 8 hours | - | 1 | {PAPER_DDQN['timesteps']:,} | - | "
+            f"{PAPER_DDQN['max score']:,} | - |"]
     for label, runs in groups.items():
         s = [run_summary(r) for r in runs]
-        evals = [x for x in s if x["eval_mean"] is not None]
-        greedy = (f"{_spread([x['eval_mean'] for x in evals])}, {max(x['eval_max'] for x in evals):,}, "
-                  f"{sum(x['eval_capped'] for x in evals)} of {sum(x['eval_episodes'] for x in evals)}"
-                  if evals else "-")
+        ev = _evaluation(s)
+        greedy = f"{ev['mean']}, {ev['max']}, {ev['capped']}" if ev else "-"
         rows.append(f"| {label} | {', '.join(sorted({r.preset for r in runs}))} | {len(runs)} | "
                     f"{_spread([x['env_steps'] for x in s])} | {_spread([x['wall_min'] for x in s], 1)} | "
                     f"{_spread([x['max_score'] for x in s])} | {greedy} |")
