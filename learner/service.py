@@ -130,9 +130,9 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         published = checkpoint.recorded_version(ckpt_dir)
         newest = max(heard, published, restored.get("weights_version", 0))
         if newest > restored.get("weights_version", 0):
-            log.info("weights v%d were published (actors act with v%d), newer than the "
-                     "checkpoint's v%d: versions go on from v%d", published, heard,
-                     restored.get("weights_version", 0), newest + 1)
+            log.info("weights v%d are newer than the checkpoint's v%d (v%d recorded as "
+                     "published, v%d the newest an actor acts with): versions go on from v%d",
+                     newest, restored.get("weights_version", 0), published, heard, newest + 1)
         weights = WeightsBroadcaster(session, keys, newest, ckpt_dir)
         weights.publish(trainer.online)
         progress_pub = status_publisher(session, keys.progress)
