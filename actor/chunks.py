@@ -94,7 +94,7 @@ class InsertCredit:
             for reply in replies:
                 if reply.ok is not None:
                     try:
-                        granted = decode(reply.ok.payload.to_bytes(), Credit).granted
+                        granted = decode(reply.ok.payload, Credit).granted
                     except WireError:
                         pass
             if granted:

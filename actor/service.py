@@ -80,7 +80,7 @@ def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> 
     for reply in session.get(keys.weights_latest, timeout=3.0):
         if reply.ok is not None:
             try:
-                policy.offer(decode(reply.ok.payload.to_bytes(), Weights))
+                policy.offer(decode(reply.ok.payload, Weights))
             except WireError as exc:
                 policy.rejections.add(exc.reason, keys.weights_latest)
 

@@ -2,12 +2,16 @@
 
 Inserts/s: chunks of 32 random frames published to ``dino replay`` as fast as the
 publisher goes, counted by the replay's own ``inserted`` counter. Samples/s and batch
-round trip: sequential ``get`` of batches through the router. Resident MB: the replay
-process's VmRSS at 50,000 transitions. The in-process Table gives the ceiling.
+round trip: sequential ``get`` of batches through the router, once with the replay's
+shared-memory pool (the default) and once over TCP (``--shm-mb 0``) in each round; CPU ms per
+batch: what the replay, the router and this client spent (utime + stime) over those gets,
+per batch. Resident MB: the replay process's VmRSS at 50,000 transitions, and after the
+gets. The in-process Table gives the ceiling.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -15,6 +19,7 @@ import numpy as np
 from proto.keys import Keys
 from proto.messages import Batch, ReplayStats, SampleRequest, decode, encode
 from proto.transport import open_client, reliable_publisher
+from replay.settings import ReplaySettings
 from replay.table import Table
 
 from .common import emit, free_endpoint, median, random_chunks, spawn, stop
@@ -26,6 +31,13 @@ def _rss_mb(pid: int) -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     return 0.0
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of process ``pid``, all its threads."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def in_process(transitions: int, batch: int, seconds: float) -> dict:
@@ -45,14 +57,14 @@ def in_process(transitions: int, batch: int, seconds: float) -> dict:
     return {"inserts_per_s": inserts, "samples_per_s": k * batch / (time.perf_counter() - start)}
 
 
-def service(transitions: int, batch: int, seconds: float) -> dict:
+def service(transitions: int, batch: int, seconds: float, shm_mb: int) -> dict:
     router = free_endpoint()
     run = f"bench-replay-{int(time.time())}"
     keys = Keys(run)
     procs = [spawn("router", "--listen", router, "--auth", "off"),
              spawn("replay", "--router", router, "--run", run, "--capacity", str(transitions),
                    "--min-size", "100", "--samples-per-insert", "0", "--snapshot-interval-s", "0",
-                   "--stats-interval-s", "0.2")]
+                   "--stats-interval-s", "0.2", "--shm-mb", str(shm_mb))]
     try:
         with open_client(router) as session:
             stats: list[ReplayStats] = []
@@ -74,20 +86,29 @@ def service(transitions: int, batch: int, seconds: float) -> dict:
             rss = _rss_mb(procs[1].pid)
             querier = session.declare_querier(keys.sample, timeout=5.0)
             request = encode(SampleRequest(batch))
+            next(iter(querier.get(payload=request)))  # the first makes the pool, over TCP
             latencies = []
+            cpu = [_cpu_s(procs[1].pid), _cpu_s(procs[0].pid), time.process_time()]
             start = time.perf_counter()
             while time.perf_counter() - start < seconds:
                 t = time.perf_counter()
                 reply = next(iter(querier.get(payload=request)))
-                b = decode(reply.ok.payload.to_bytes(), Batch)
+                b = decode(reply.ok.payload, Batch)
                 latencies.append(time.perf_counter() - t)
                 assert len(b) == batch
             samples = len(latencies) * batch / (time.perf_counter() - start)
+            cpu = [after - before for before, after in zip(cpu, [
+                _cpu_s(procs[1].pid), _cpu_s(procs[0].pid), time.process_time()])]
+            rss_after = _rss_mb(procs[1].pid)
     finally:
         stop(*reversed(procs))
+    per_batch = [1e3 * c / len(latencies) for c in cpu]
     return {"inserts_per_s": inserts, "samples_per_s": samples, "resident_mb": rss,
+            "resident_after_gets_mb": rss_after,
             "rtt_p50_ms": float(np.percentile(latencies, 50) * 1e3),
             "rtt_p99_ms": float(np.percentile(latencies, 99) * 1e3),
+            "cpu_ms_per_batch": sum(per_batch), "replay_cpu_ms": per_batch[0],
+            "router_cpu_ms": per_batch[1], "client_cpu_ms": per_batch[2],
             "size": stats[-1].size}
 
 
@@ -101,20 +122,36 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     for i in range(a.rounds):
         local = in_process(a.transitions, a.batch, a.seconds)
-        remote = service(a.transitions, a.batch, a.seconds)
-        runs.append((local, remote))
-        print(f"round {i + 1}: service {remote['inserts_per_s']:.0f} inserts/s, "
-              f"{remote['samples_per_s']:.0f} samples/s, p50 {remote['rtt_p50_ms']:.2f} ms, "
-              f"p99 {remote['rtt_p99_ms']:.2f} ms, {remote['resident_mb']:.0f} MB; in-process "
+        shm = service(a.transitions, a.batch, a.seconds, shm_mb=ReplaySettings.shm_mb)
+        tcp = service(a.transitions, a.batch, a.seconds, shm_mb=0)
+        runs.append({"local": local, "shm": shm, "tcp": tcp})
+        print(f"round {i + 1}: service {shm['inserts_per_s']:.0f} inserts/s, "
+              f"{shm['samples_per_s']:.0f} samples/s, p50 {shm['rtt_p50_ms']:.2f} ms, "
+              f"{shm['cpu_ms_per_batch']:.2f} CPU ms/batch (over TCP: {tcp['samples_per_s']:.0f} "
+              f"samples/s, p50 {tcp['rtt_p50_ms']:.2f} ms, {tcp['cpu_ms_per_batch']:.2f} CPU "
+              f"ms/batch), {shm['resident_mb']:.0f} MB; in-process "
               f"{local['inserts_per_s']:.0f} inserts/s, {local['samples_per_s']:.0f} samples/s",
               flush=True)
     pick = lambda side, key: median([r[side][key] for r in runs])  # noqa: E731
+    ratio = lambda key: median([r["shm"][key] / r["tcp"][key] for r in runs])  # noqa: E731
     emit({"bench": "replay", "transitions": a.transitions, "batch": a.batch,
-          "inserts_per_s": pick(1, "inserts_per_s"), "samples_per_s": pick(1, "samples_per_s"),
-          "batch_rtt_p50_ms": pick(1, "rtt_p50_ms"), "batch_rtt_p99_ms": pick(1, "rtt_p99_ms"),
-          "resident_mb": pick(1, "resident_mb"), "stored": runs[-1][1]["size"],
-          "in_process_inserts_per_s": pick(0, "inserts_per_s"),
-          "in_process_samples_per_s": pick(0, "samples_per_s")})
+          "inserts_per_s": pick("shm", "inserts_per_s"),
+          "samples_per_s": pick("shm", "samples_per_s"),
+          "batch_rtt_p50_ms": pick("shm", "rtt_p50_ms"),
+          "batch_rtt_p99_ms": pick("shm", "rtt_p99_ms"),
+          **{key: pick("shm", key) for key in
+             ("cpu_ms_per_batch", "replay_cpu_ms", "router_cpu_ms", "client_cpu_ms")},
+          "resident_mb": pick("shm", "resident_mb"),
+          "resident_after_gets_mb": pick("shm", "resident_after_gets_mb"),
+          "stored": runs[-1]["shm"]["size"],
+          "tcp_samples_per_s": pick("tcp", "samples_per_s"),
+          "tcp_batch_rtt_p50_ms": pick("tcp", "rtt_p50_ms"),
+          "tcp_cpu_ms_per_batch": pick("tcp", "cpu_ms_per_batch"),
+          "tcp_resident_after_gets_mb": pick("tcp", "resident_after_gets_mb"),
+          "shm_over_tcp_samples_per_s": ratio("samples_per_s"),
+          "shm_over_tcp_cpu_ms_per_batch": ratio("cpu_ms_per_batch"),
+          "in_process_inserts_per_s": pick("local", "inserts_per_s"),
+          "in_process_samples_per_s": pick("local", "samples_per_s")})
     return 0
 
 

@@ -56,7 +56,7 @@ class Prefetcher:
             if reply.ok is None:
                 continue
             try:
-                batch = decode(reply.ok.payload.to_bytes(), Batch)
+                batch = decode(reply.ok.payload, Batch)
                 known = batch.next_actions[batch.next_actions != UNKNOWN_ACTION]
                 if len(batch) and max(batch.actions.max(), known.max(initial=0)) >= self._n_actions:
                     raise WireError("bad_field_value", f"an action not below {self._n_actions}")

@@ -235,10 +235,14 @@ def encode(msg) -> bytes:
     return msgpack.packb({"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}, use_bin_type=True)
 
 
-def decode(payload: bytes, kind):
-    """Decode ``payload`` as a message of class ``kind`` or raise WireError."""
+def decode(payload, kind):
+    """Decode ``payload`` (bytes, or a Zenoh payload: anything with len() and bytes()) as a
+    message of class ``kind`` or raise WireError. Its size is checked before it is copied:
+    a payload in shared memory never passed the links' size limit."""
     if len(payload) > kind.MAX_BYTES:
         raise WireError("too_large", f"{len(payload)} bytes")
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        payload = bytes(payload)
     try:
         d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types

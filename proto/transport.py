@@ -25,15 +25,27 @@ MSGPACK = zenoh.Encoding("application/msgpack")
 log = logging.getLogger("dino.transport")
 
 
-def _base_config(mode: str) -> zenoh.Config:
+SHM_THRESHOLD = 64 << 10  # a message this large goes through the pool: batches, not stats
+
+
+def _base_config(mode: str, shm_pool: int = 0) -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     # No scouting: multicast does not work on loopback and must stay off on shared hosts, and
     # peers that gossip would reach each other around the router's access control.
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
-    # Zenoh's shared-memory pool (16 MB a process) buys nothing over TCP and counts as resident.
-    c.insert_json5("transport/shared_memory/enabled", "false")
+    # Shared memory between the processes of one host: a message sent from a session's pool
+    # crosses as a reference that the router forwards without copying it. Every session
+    # reads such messages; only a session given ``shm_pool`` writes them (the replay: its
+    # batches, 1.4 MB each, are the bulk of the traffic). Where the peer cannot map the pool
+    # (another host or container), or a message is larger than the pool, the bytes go over
+    # TCP. Measured: half the CPU per batch of TCP (docs/benchmarks.md, "Replay").
+    c.insert_json5("transport/shared_memory/enabled", "true")
+    _insert(c, "transport/shared_memory/transport_optimization", enabled=shm_pool > 0)
+    if shm_pool:  # the pool is made on the first large message, which goes over TCP
+        _insert(c, "transport/shared_memory/transport_optimization", pool_size=shm_pool,
+                message_size_threshold=SHM_THRESHOLD)
     # A message larger than any valid payload is dropped by the link that receives it, before
     # it costs a router or a service its size in memory.
     c.insert_json5("transport/link/rx/max_message_size", str(MAX_PAYLOAD + 64 * 1024))
@@ -62,9 +74,10 @@ def _insert(c: zenoh.Config, prefix: str, **values) -> None:
 
 
 def client_config(router: str, wait_for_router: bool = True,
-                  credentials: str = "") -> zenoh.Config:
-    """A client of ``router``, authenticated by the user:password in file ``credentials``."""
-    c = _base_config("client")
+                  credentials: str = "", shm_pool: int = 0) -> zenoh.Config:
+    """A client of ``router``, authenticated by the user:password in file ``credentials``;
+    with ``shm_pool`` bytes of shared memory to send its large messages through."""
+    c = _base_config("client", shm_pool)
     if credentials:
         user, password = read_credential(credentials)
         _insert(c, "transport/auth/usrpwd", user=user, password=password)
@@ -88,7 +101,7 @@ class SessionRefused(RuntimeError):
 
 
 def open_client(router: str, timeout_s: float | None = None,
-                credentials: str = "") -> zenoh.Session:
+                credentials: str = "", shm_pool: int = 0) -> zenoh.Session:
     """A client session connected to ``router``; RouterUnreachable after ``timeout_s``, or
     SessionRefused where the router answers but will not let these credentials in.
 
@@ -97,7 +110,8 @@ def open_client(router: str, timeout_s: float | None = None,
     """
     if timeout_s is None:
         timeout_s = float(os.environ.get("DINO_ROUTER_TIMEOUT_S", "30"))
-    config = client_config(router, wait_for_router=False, credentials=credentials)
+    config = client_config(router, wait_for_router=False, credentials=credentials,
+                           shm_pool=shm_pool)
     deadline = time.monotonic() + timeout_s
     refused = 0
     while True:
@@ -219,15 +233,18 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
 
     def callback(sample: zenoh.Sample) -> None:
         where = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
+        msg = None
         try:
-            msg = decode(payload, kind)
+            msg = decode(sample.payload, kind)
             if getattr(msg, "actor", None) not in (None, where.rsplit("/", 1)[-1]):
                 raise WireError("wrong_actor", f"{msg.actor!r} on {where}")
         except WireError as exc:
             rejections.add(exc.reason, where)
-            if len(payload) > _LARGE:  # what it cost goes back now, not at the next trim
-                del payload
+            msg = None
+        if msg is None:
+            # Out of the except block, the copy that decode made (its traceback held it) is
+            # freed: what a large one cost goes back now, not at the next trim.
+            if len(sample.payload) > _LARGE:
                 release_free_memory()
             return
         try:

@@ -187,7 +187,7 @@ def _queryable(replay: Replay, kind, answer):
         try:
             if query.payload is None:
                 raise WireError("empty")
-            reply = answer(decode(query.payload.to_bytes(), kind))
+            reply = answer(decode(query.payload, kind))
             query.reply(query.key_expr, encode(reply), encoding=MSGPACK)
         except WireError as exc:
             replay.rejections.add(exc.reason, where)
@@ -212,7 +212,8 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
         except (ValueError, KeyError, OSError) as exc:
             raise SnapshotError(f"cannot resume from {snapshot}: {exc}") from None
         log.info("replay resumed %d transitions from %s", replay.table.size, snapshot)
-    with open_client(settings.router, credentials=settings.credentials) as session:
+    with open_client(settings.router, credentials=settings.credentials,
+                     shm_pool=max(settings.shm_mb, 0) << 20) as session:
         session.declare_subscriber(keys.all_transitions,
                                    defended(TransitionChunk, replay.insert, replay.rejections))
         session.declare_subscriber(keys.priorities,

@@ -37,3 +37,5 @@ class ReplaySettings:
     """Seed of the sampler."""
     stats_interval_s: float = 1.0
     """Seconds between two published stats messages."""
+    shm_mb: int = 8
+    """MB of shared memory that batches to a learner on this host go through, uncopied by the router (0: over TCP like the rest)."""

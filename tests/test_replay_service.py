@@ -196,6 +196,34 @@ def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
             proc.communicate()
 
 
+def test_batches_cross_to_a_local_learner_through_shared_memory(tmp_path, router_endpoint):
+    """A batch (1.4 MB) reaches a client on the same host as a reference to the replay's
+    shared-memory pool, forwarded by the router; a small reply (credit) stays on TCP. The
+    replay's first large message makes the pool and goes over TCP: every one after it
+    comes through shared memory."""
+    run, keys = "shm", Keys("shm")
+    router = dino("router", "--listen", router_endpoint, "--auth", "off")
+    replay = dino("replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),
+                  "--min-size", "100", "--samples-per-insert", "0", "--snapshot-interval-s", "0")
+    try:
+        with open_client(router_endpoint) as session, \
+                SyntheticActor(router_endpoint, run, steps_per_s=2000):
+            assert wait_for(lambda: (_stats(session, keys) or ReplayStats(0, 0, 0, 0)).size >= 200, 30)
+            replies = [r.ok for _ in range(4) for r in session.get(
+                keys.sample, payload=encode(SampleRequest(32, 3)), timeout=5) if r.ok]
+            assert len(replies) == 4
+            assert all(r.payload.as_shm() is not None for r in replies[1:]), "batches came over TCP"
+            batch = decode(replies[-1].payload, Batch)
+            assert len(batch) == 32 and batch.frames.nbytes > 1 << 20
+            credit = [r.ok for r in session.get(keys.credit, payload=encode(CreditRequest("syn-9", 32)),
+                                                timeout=5) if r.ok]
+            assert credit[0].payload.as_shm() is None and decode(credit[0].payload, Credit).granted
+    finally:
+        for proc in (replay, router):
+            proc.send_signal(signal.SIGTERM)
+            proc.communicate(timeout=20)
+
+
 def test_resume_without_snapshot_is_one_clear_line(tmp_path, router_endpoint):
     proc = dino("replay", "--router", router_endpoint, "--run", "none", "--runs-dir",
                 str(tmp_path), "--resume", env={"DINO_ROUTER_TIMEOUT_S": "2"})
