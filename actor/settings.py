@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
+from proto.bounds import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, Range
+from proto.messages import MAX_CHUNK_STEPS
 from proto.transport import DEFAULT_ROUTER
 
 from .browser import Transport
@@ -19,15 +21,15 @@ class ActorSettings:
     """Run id: namespaces every key of this run."""
     id: str = ""
     """Actor id, unique in the run (default: <hostname>-<pid>)."""
-    frame_skip: int = 4
+    frame_skip: Annotated[int, AT_LEAST_ONE] = 4
     """Game frames per action."""
     n_actions: Literal[2, 3] = 3
     """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
-    chunk_steps: int = 32
+    chunk_steps: Annotated[int, Range(1, MAX_CHUNK_STEPS)] = 32
     """Steps per published chunk (an episode's end flushes the chunk early)."""
-    epsilon: float = 0.1
+    epsilon: Annotated[float, FRACTION] = 0.1
     """Epsilon used until the learner's first progress message arrives."""
-    max_steps: int = 0
+    max_steps: Annotated[int, NON_NEGATIVE] = 0
     """Truncate episodes after this many steps (0: no cap)."""
     seed: int = -1
     """Seed of the game and of exploration (-1: derived from the actor id)."""

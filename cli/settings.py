@@ -14,6 +14,7 @@ import os
 import textwrap
 import typing
 
+from proto.bounds import Range
 from proto.runs import ResumeMode
 
 
@@ -49,6 +50,7 @@ class Option:
     choices: tuple | None
     default: typing.Any
     doc: str
+    bounds: Range | None = None
 
     @property
     def dest(self) -> str:
@@ -59,22 +61,29 @@ class Option:
         return "DINO_" + self.dest.upper()
 
     def convert(self, text: str):
-        return _parse_bool(text) if self.kind is bool else self.kind(text)
+        if self.kind is bool:
+            return _parse_bool(text)
+        value = self.kind(text)
+        if self.bounds is not None and value not in self.bounds:
+            raise argparse.ArgumentTypeError(f"expected {self.bounds}, got {text}")
+        return value
 
 
 def options(cls, defaults: dict | None = None) -> list[Option]:
     """The flags of dataclass ``cls``; ``defaults`` replace some fields' own defaults."""
     docs = field_docs(cls)
-    hints = typing.get_type_hints(cls)
+    hints = typing.get_type_hints(cls, include_extras=True)
     out = []
     for f in dataclasses.fields(cls):
         hint = hints[f.name]
+        bounds = next((m for m in getattr(hint, "__metadata__", ()) if isinstance(m, Range)), None)
+        hint = typing.get_args(hint)[0] if typing.get_origin(hint) is typing.Annotated else hint
         choices = typing.get_args(hint) if typing.get_origin(hint) is typing.Literal else None
         kind = type(choices[0]) if choices else hint
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         default = (defaults or {}).get(f.name, default)
         out.append(Option(f.name, "--" + f.name.replace("_", "-"), kind, choices,
-                          default, docs.get(f.name, "")))
+                          default, docs.get(f.name, ""), bounds))
     return out
 
 
@@ -86,20 +95,34 @@ def add_options(parser: argparse.ArgumentParser, opts: list[Option]) -> None:
             text = os.environ[o.env]
             try:
                 default = o.convert(text)
-            except (ValueError, argparse.ArgumentTypeError):
+            except argparse.ArgumentTypeError as exc:
+                parser.error(f"environment variable {o.env}={text!r}: {exc}")
+            except ValueError:
                 parser.error(f"environment variable {o.env}={text!r} is not a valid {o.kind.__name__}")
             if o.choices and default not in o.choices:
                 parser.error(f"environment variable {o.env}={text!r} is not one of "
                              f"{', '.join(map(str, o.choices))}")
         common = {"default": default, "dest": o.dest,
-                  "help": f"{o.doc} (default: {default}; env {o.env})"}
+                  "help": f"{o.doc} (default: {default}; "
+                          f"{'' if o.bounds is None else f'{o.bounds}; '}env {o.env})"}
         if o.kind is bool:
             parser.add_argument(o.flag, type=_parse_bool, nargs="?", const=True, metavar="BOOL",
                                 **common)
         elif o.choices == typing.get_args(ResumeMode):  # the flag alone means yes
             parser.add_argument(o.flag, nargs="?", const="yes", choices=o.choices, **common)
         else:
-            parser.add_argument(o.flag, type=o.kind, choices=o.choices, **common)
+            parser.add_argument(o.flag, type=_converter(o), choices=o.choices, **common)
+
+
+def _converter(o: Option):
+    """What argparse converts the flag's text with: the type, checked against its range."""
+    if o.bounds is None:
+        return o.kind
+
+    def convert(text: str):
+        return o.convert(text)
+    convert.__name__ = o.kind.__name__  # argparse's message for a non-number: "invalid int value"
+    return convert
 
 
 def add_settings(parser: argparse.ArgumentParser, cls, defaults: dict | None = None) -> None:

@@ -19,9 +19,10 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from proto.access import USERS, CredentialsError, actor_user, ensure_secrets, secrets_dir
+from proto.bounds import AT_LEAST_ONE, NON_NEGATIVE
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER, endpoint_host
 
@@ -42,7 +43,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @dataclass
 class UpSettings:
-    actors: int = 1
+    actors: Annotated[int, AT_LEAST_ONE] = 1
     """Actor processes (each runs one headless Chromium, about one core)."""
     run: str = ""
     """Run id shared by every service, logs and checkpoints (default: <algo>-<date>-<time>)."""
@@ -54,7 +55,7 @@ class UpSettings:
     """Continue the run named by --run from its checkpoint and replay snapshot (counters, weights, metrics): no, yes, or auto (where they are there)."""
     seed: int = 0
     """Seed of the run: the learner's and the replay's, and actor i's game and exploration seed 1000 * seed + i."""
-    duration_s: float = 0.0
+    duration_s: Annotated[float, NON_NEGATIVE] = 0.0
     """Stop by itself after this many seconds (0: run until Ctrl-C, SIGTERM or the learner's --total-env-steps)."""
     auth: Literal["on", "off"] = "on"
     """on: the router lets in only this run's services, by the credentials dino up keeps in runs/<run>/secrets/, each limited to its own keys; off: anyone who reaches --router."""
@@ -93,8 +94,6 @@ def add_up_options(parser: argparse.ArgumentParser, defaults: dict) -> None:
 def up_settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
     """dino up's own settings and, per service, the settings it runs that service with."""
     up = UpSettings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(UpSettings)})
-    if up.actors < 1:
-        parser.error(f"argument --actors: expected 1 or more, got {up.actors}")
     if up.resume == "yes" and not up.run:
         parser.error("--resume needs --run RUN_ID, the run to continue")
     chosen = {service: {o.name: getattr(args, o.dest) for o in opts}

@@ -3,8 +3,10 @@ measured (docs/results.md); the paper's values are in the docstrings and `--pres
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Annotated, Literal, get_args
 
+from proto.bounds import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, Range
+from proto.messages import MAX_BATCH, MAX_N_STEP
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
 
@@ -28,47 +30,47 @@ class LearnerSettings:
     """Dueling heads (separate state value and action advantages) on the same trunk."""
     n_actions: Literal[2, 3] = 3
     """Actions the network scores: 2 (noop, jump; the paper's) or 3 (noop, jump, duck: ducks on the ground, falls fast in the air)."""
-    batch_size: int = 32
+    batch_size: Annotated[int, Range(1, MAX_BATCH)] = 32
     """Transitions per gradient step (the paper: 16)."""
-    lr: float = 1e-4
+    lr: Annotated[float, POSITIVE] = 1e-4
     """Adam learning rate (the paper: 1e-4)."""
-    gamma: float = 0.99
+    gamma: Annotated[float, FRACTION] = 0.99
     """Discount factor (the paper: 0.99)."""
-    n_step: int = 3
+    n_step: Annotated[int, Range(1, MAX_N_STEP)] = 3
     """Steps per return: n sums n rewards before bootstrapping (the paper: 1, the one-step target)."""
-    beta: float = 0.4
+    beta: Annotated[float, FRACTION] = 0.4
     """Importance-sampling exponent for batches from a prioritized replay (1: full correction)."""
-    priority_eps: float = 1e-3
+    priority_eps: Annotated[float, POSITIVE] = 1e-3
     """Added to |TD error| so that no transition's priority becomes zero."""
     loss: Literal["mse", "huber"] = "mse"
     """TD loss: mse (the paper's) or huber (smooth L1)."""
-    max_grad_norm: float = 0.0
+    max_grad_norm: Annotated[float, NON_NEGATIVE] = 0.0
     """Clip the gradient's global norm to this value (0: no clipping)."""
-    target_sync: int = 1_000
+    target_sync: Annotated[int, AT_LEAST_ONE] = 1_000
     """Gradient steps between two copies of the online network into the target network."""
-    epsilon_start: float = 0.1
+    epsilon_start: Annotated[float, FRACTION] = 0.1
     """Exploration epsilon at the start of the run."""
-    epsilon_final: float = 0.0001
+    epsilon_final: Annotated[float, FRACTION] = 0.0001
     """Exploration epsilon once the annealing is over."""
-    explore_steps: int = 100_000
+    explore_steps: Annotated[int, NON_NEGATIVE] = 100_000
     """Environment steps over which epsilon is annealed linearly (the paper's EXPLORE)."""
-    weights_every: int = 50
+    weights_every: Annotated[int, AT_LEAST_ONE] = 50
     """Gradient steps between two weight broadcasts."""
-    prefetch: int = 4
+    prefetch: Annotated[int, AT_LEAST_ONE] = 4
     """Batches requested ahead of training, so the learner never waits on the network."""
-    total_env_steps: int = 0
+    total_env_steps: Annotated[int, NON_NEGATIVE] = 0
     """Stop the run (checkpoint, then exit 0) once the actors have made this many env steps (0: never)."""
-    log_interval_s: float = 10.0
+    log_interval_s: Annotated[float, POSITIVE] = 10.0
     """Seconds between two lines of the learner log (and rows of metrics.jsonl)."""
-    checkpoint_every: int = 5_000
+    checkpoint_every: Annotated[int, AT_LEAST_ONE] = 5_000
     """Gradient steps between two checkpoints (one is also written on SIGTERM)."""
-    checkpoint_interval_s: float = 60.0
+    checkpoint_interval_s: Annotated[float, NON_NEGATIVE] = 60.0
     """Seconds between two checkpoints, whatever the updates: a kill loses at most this much training (0: off)."""
     resume: ResumeMode = "no"
     """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where to train: auto (a GPU where present, else the CPU), cpu or cuda."""
-    torch_threads: int = 1
+    torch_threads: Annotated[int, AT_LEAST_ONE] = 1
     """CPU threads for torch (actors and browsers need the other cores)."""
     seed: int = 0
     """Seed of the network's initial weights."""

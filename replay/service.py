@@ -213,7 +213,7 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
             raise SnapshotError(f"cannot resume from {snapshot}: {exc}") from None
         log.info("replay resumed %d transitions from %s", replay.table.size, snapshot)
     with open_client(settings.router, credentials=settings.credentials,
-                     shm_pool=max(settings.shm_mb, 0) << 20) as session:
+                     shm_pool=settings.shm_mb << 20) as session:
         session.declare_subscriber(keys.all_transitions,
                                    defended(TransitionChunk, replay.insert, replay.rejections))
         session.declare_subscriber(keys.priorities,

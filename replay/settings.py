@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
+from proto.bounds import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER
 
@@ -17,25 +19,25 @@ class ReplaySettings:
     """Run id: namespaces every key of this run, and names runs/<run>/replay/."""
     runs_dir: str = "runs"
     """Folder under which runs/<run>/replay/replay.npz snapshots are written."""
-    capacity: int = 50_000
+    capacity: Annotated[int, AT_LEAST_ONE] = 50_000
     """Transitions kept; the oldest are evicted first."""
-    min_size: int = 1_000
+    min_size: Annotated[int, AT_LEAST_ONE] = 1_000
     """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
-    samples_per_insert: float = 2.0
+    samples_per_insert: Annotated[float, NON_NEGATIVE] = 2.0
     """Transitions sampled per transition inserted, kept by slowing whichever side is ahead (0: off; the paper trained 16 per step)."""
-    rate_tolerance: float = 2_000.0
+    rate_tolerance: Annotated[float, POSITIVE] = 2_000.0
     """How many inserts' worth of samples either side may run ahead before it waits."""
     prioritized: bool = False
     """Sample in proportion to priority ** alpha (priorities sent by the learner) instead of uniformly."""
-    alpha: float = 0.6
+    alpha: Annotated[float, NON_NEGATIVE] = 0.6
     """Priority exponent of prioritized sampling (0: uniform)."""
-    snapshot_interval_s: float = 600.0
+    snapshot_interval_s: Annotated[float, NON_NEGATIVE] = 600.0
     """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
     resume: ResumeMode = "no"
     """Reload runs/<run>/replay/replay.npz at start: no, yes, or auto (where a snapshot is there)."""
     seed: int = 0
     """Seed of the sampler."""
-    stats_interval_s: float = 1.0
+    stats_interval_s: Annotated[float, POSITIVE] = 1.0
     """Seconds between two published stats messages."""
-    shm_mb: int = 8
+    shm_mb: Annotated[int, NON_NEGATIVE] = 8
     """MB of shared memory that batches to a learner on this host go through, uncopied by the router (0: over TCP like the rest)."""

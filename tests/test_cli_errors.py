@@ -24,6 +24,12 @@ def _one_line(out: str) -> str:
     (("learner", "--algo", "ppo"), ["--algo", "ddqn"]),
     (("replay", "--resume", "maybe"), ["--resume", "invalid choice", "auto"]),
     (("up", "--resume"), ["--resume needs --run"]),
+    (("replay", "--capacity", "-5"), ["--capacity", "expected 1 or more, got -5"]),
+    (("learner", "--gamma", "1.5"), ["--gamma", "expected from 0 to 1"]),
+    (("up", "--batch-size", "0"), ["--batch-size", "expected from 1 to 512"]),
+    (("actor", "--chunk-steps", "5000"), ["--chunk-steps", "from 1 to 1024"]),
+    (("up", "--log-interval-s", "0"), ["--log-interval-s", "expected more than 0"]),
+    (("learner", "--lr", "fast"), ["--lr", "invalid float value", "fast"]),
 ])
 def test_bad_flags(args, words):
     rc, out = _run(*args)
@@ -37,6 +43,7 @@ def test_bad_flags(args, words):
     ({"DINO_ACTORS": "many"}, ["DINO_ACTORS", "int"]),
     ({"DINO_ALGO": "ppo"}, ["DINO_ALGO", "ddqn"]),
     ({"DINO_RESUME": "true"}, ["DINO_RESUME", "auto"]),
+    ({"DINO_SAMPLES_PER_INSERT": "-1"}, ["DINO_SAMPLES_PER_INSERT", "expected 0 or more"]),
 ])
 def test_bad_environment_variable(env, words):
     rc, out = _run("up", env=env)
@@ -44,6 +51,18 @@ def test_bad_environment_variable(env, words):
     assert rc == 2
     for word in words:
         assert word in line
+
+
+def test_every_number_a_service_takes_has_a_range():
+    """A flag out of its range is one line at the start, not a traceback deep in the
+    service: every int and float setting declares its range (a seed may be any int)."""
+    from cli.services import SERVICES
+    from cli.settings import options
+    from cli.up import UpSettings
+    for cls in (*(s.settings for s in SERVICES.values()), UpSettings):
+        for o in options(cls):
+            if o.kind in (int, float) and o.choices is None and o.name != "seed":
+                assert o.bounds is not None, f"{cls.__name__}.{o.name} has no Range"
 
 
 def test_resume_modes():
