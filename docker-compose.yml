@@ -77,6 +77,7 @@ services:
       - DINO_SNAPSHOT_INTERVAL_S
       - DINO_RESUME=${DINO_RESUME:-auto}
       - DINO_STATS_INTERVAL_S
+      - DINO_SHM_MB
       - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
     volumes:

@@ -1,6 +1,7 @@
 """An actor switches to each newer version and keeps its weights on anything else."""
 import numpy as np
 import torch
+import zenoh
 
 from actor.service import EpsilonGreedy
 from proto.messages import Weights, encode
@@ -11,7 +12,7 @@ from proto.transport import defended
 class _Sample:
     def __init__(self, payload: bytes) -> None:
         self.key_expr = "dino/t/weights/broadcast"
-        self.payload = type("Z", (), {"to_bytes": lambda _self: payload})()
+        self.payload = zenoh.ZBytes(payload)
 
 
 def _params(net):

@@ -1,6 +1,7 @@
 """Messages: property-based round trips, and 10,000 hostile payloads per decoder."""
 import numpy as np
 import pytest
+import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -160,7 +161,7 @@ def test_a_message_on_another_actors_key_is_rejected():
 
     class Sample:
         def __init__(self, key, payload):
-            self.key_expr, self.payload = key, type("P", (), {"to_bytes": lambda _: payload})()
+            self.key_expr, self.payload = key, zenoh.ZBytes(payload)
 
     got, rejections = [], Rejections("test")
     callback = defended(m.TransitionChunk, lambda msg, where: got.append(msg), rejections)
