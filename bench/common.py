@@ -82,6 +82,13 @@ def fill_replay(router: str, run: str, transitions: int, actor: str = "bench-0")
         list(session.get(Keys(run).credit, payload=encode(CreditRequest(actor, 1)), timeout=10))
 
 
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, all its threads) process ``pid`` has used so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def median(values: list[float]) -> float:
     return round(statistics.median(values), 2)
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -28,14 +27,7 @@ from learner.settings import LearnerSettings, resolve_device
 from learner.trainer import Trainer
 from replay.table import Table
 
-from .common import emit, fill_replay, free_endpoint, median, random_chunks, spawn, stop
-
-
-def _cpu_s(pid: int) -> float:
-    """CPU seconds (user + system) a process has used so far."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+from .common import cpu_s, emit, fill_replay, free_endpoint, median, random_chunks, spawn, stop
 
 
 def plain_updates_per_s(seconds: float, transitions: int, settings: LearnerSettings) -> tuple[float, float]:
@@ -80,7 +72,7 @@ def service_updates_per_s(seconds: float, transitions: int, settings: LearnerSet
                 time.sleep(0.05)
                 rows = [json.loads(x) for x in metrics.read_text().splitlines()] if metrics.exists() else []
                 if len(rows) > len(seen):
-                    seen.append((rows[-1]["updates"], sum(_cpu_s(p.pid) for p in procs)))
+                    seen.append((rows[-1]["updates"], sum(cpu_s(p.pid) for p in procs)))
                     # Skip windows before training started (and the first, partial one).
                     rates = [r["updates_per_s"] for r in rows if r["updates"] > 0][1:]
         finally:

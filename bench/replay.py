@@ -11,7 +11,6 @@ gets. The in-process Table gives the ceiling.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
@@ -22,7 +21,7 @@ from proto.transport import open_client, reliable_publisher
 from replay.settings import ReplaySettings
 from replay.table import Table
 
-from .common import emit, free_endpoint, median, random_chunks, spawn, stop
+from .common import cpu_s, emit, free_endpoint, median, random_chunks, spawn, stop
 
 
 def _rss_mb(pid: int) -> float:
@@ -31,13 +30,6 @@ def _rss_mb(pid: int) -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     return 0.0
-
-
-def _cpu_s(pid: int) -> float:
-    """utime + stime of process ``pid``, all its threads."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def in_process(transitions: int, batch: int, seconds: float) -> dict:
@@ -88,7 +80,7 @@ def service(transitions: int, batch: int, seconds: float, shm_mb: int) -> dict:
             request = encode(SampleRequest(batch))
             next(iter(querier.get(payload=request)))  # the first makes the pool, over TCP
             latencies = []
-            cpu = [_cpu_s(procs[1].pid), _cpu_s(procs[0].pid), time.process_time()]
+            cpu = [cpu_s(procs[1].pid), cpu_s(procs[0].pid), time.process_time()]
             start = time.perf_counter()
             while time.perf_counter() - start < seconds:
                 t = time.perf_counter()
@@ -98,7 +90,7 @@ def service(transitions: int, batch: int, seconds: float, shm_mb: int) -> dict:
                 assert len(b) == batch
             samples = len(latencies) * batch / (time.perf_counter() - start)
             cpu = [after - before for before, after in zip(cpu, [
-                _cpu_s(procs[1].pid), _cpu_s(procs[0].pid), time.process_time()])]
+                cpu_s(procs[1].pid), cpu_s(procs[0].pid), time.process_time()])]
             rss_after = _rss_mb(procs[1].pid)
     finally:
         stop(*reversed(procs))
