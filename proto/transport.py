@@ -233,7 +233,6 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
 
     def callback(sample: zenoh.Sample) -> None:
         where = str(sample.key_expr)
-        msg = None
         try:
             msg = decode(sample.payload, kind)
             if getattr(msg, "actor", None) not in (None, where.rsplit("/", 1)[-1]):
