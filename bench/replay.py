@@ -35,12 +35,14 @@ def _rss_mb(pid: int) -> float:
 def in_process(transitions: int, batch: int, seconds: float) -> dict:
     ring = Table(transitions)
     chunks = list(random_chunks("p", 64))
-    start, n = time.perf_counter(), 0
-    while ring.size < transitions or time.perf_counter() - start < 1.0:
+    start, n, frames = time.perf_counter(), 0, 0
+    # Until the ring is full (its size stays below its capacity: reset frames and the last
+    # frames of a stack are no transitions) and a second has passed.
+    while frames < transitions or time.perf_counter() - start < 1.0:
         c = chunks[n % len(chunks)]
         ring.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
-        n += 1
-    inserts = n * 32 / (time.perf_counter() - start)
+        n, frames = n + 1, frames + len(c)
+    inserts = frames / (time.perf_counter() - start)
     rng = np.random.default_rng(0)
     start, k = time.perf_counter(), 0
     while time.perf_counter() - start < seconds:
