@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .runs import Run, group
+from .presets import DEFAULT
+from .runs import Run, defaults, group
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
 PAPER_DDQN = {"timesteps": 260_861, "max score": 2_800}
@@ -180,18 +181,83 @@ def paper_comparison(groups: dict[str, list[Run]]) -> str:
             a, b = stats(have["dqn"], key), stats(have[other], key)
             if not len(a) or not len(b):
                 continue
-            higher = "higher" if b.mean() > a.mean() else "lower"
-            if min(len(a), len(b)) < 2:  # one seed has no spread: nothing to judge by
-                verdict = (f"{other} is {higher}, but one seed has no spread to judge the "
-                           f"difference by: undecided until each has 2 seeds or more")
-            elif abs(a.mean() - b.mean()) > a.std() + b.std():
-                verdict = f"{other} is {higher}, by more than the seeds' spread"
-            else:
-                verdict = (f"the difference is within the seeds' spread: not distinguishable "
-                           f"with {min(len(a), len(b))} seeds")
             lines.append(f"- **{claim}?** {what}: dqn {_spread(a)} ({_seeds(len(a))}), "
-                         f"{other} {_spread(b)} ({_seeds(len(b))}): {verdict}.")
+                         f"{other} {_spread(b)} ({_seeds(len(b))}): {_verdict(a, b, other)}.")
     return "\n".join(lines)
+
+
+def _verdict(a: np.ndarray, b: np.ndarray, other: str) -> str:
+    """How ``other``'s values ``b`` compare with the reference's ``a``, judged by the seeds'
+    spread."""
+    higher = "higher" if b.mean() > a.mean() else "lower" if b.mean() < a.mean() else "equal"
+    if min(len(a), len(b)) < 2:  # one seed has no spread: nothing to judge by
+        return (f"{other} is {higher}, but one seed has no spread to judge the difference by: "
+                f"undecided until each has 2 seeds or more")
+    if abs(a.mean() - b.mean()) > a.std() + b.std():
+        return f"{other} is {higher}, by more than the seeds' spread"
+    return (f"the difference is within the seeds' spread: not distinguishable with "
+            f"{min(len(a), len(b))} seeds")
+
+
+def _at(run: Run, t: float) -> tuple[float, float]:
+    """Env steps, and the mean score of the last 10 episodes, after ``t`` s of training."""
+    steps = float(np.interp(t, run.wall, run.column("env_steps")))
+    arrived = run.scores()[run.episode_wall() <= t]
+    return steps, float(arrived[-10:].mean()) if len(arrived) else float("nan")
+
+
+def ablations(runs: list[Run]) -> str:
+    """The best configuration against its ablations: runs of the default preset that change
+    one setting, beside the best configuration's own runs, over the whole run and after the
+    same training time (the shortest run's)."""
+    best = [r for r in runs if r.preset == DEFAULT and not r.changes]
+    changed: dict[str, dict] = {}
+    for r in runs:
+        if r.preset == DEFAULT and len(r.changes) == 1:
+            (name, value), = r.changes.items()
+            changed.setdefault(name, {}).setdefault(value, []).append(r)
+    if not best or not changed:
+        return ("No ablations yet: an ablation is a run of the default preset (the best "
+                "configuration) with one setting changed, read beside the best configuration's "
+                "own runs.")
+    reference, parts = defaults(), []
+    for name, values in changed.items():
+        sides = [(f"{name}={reference[name]} (the best configuration)", best),
+                 *((f"{name}={value}", rs) for value, rs in values.items())]
+        t = min(r.wall_s for _, rs in sides for r in rs)
+        rows = [f"| {name} | seeds | env steps | wall time (min) | max score | greedy eval mean "
+                f"| eval std | eval max | eval episodes at the cap | env steps after {t / 60:.1f} "
+                f"min | score after {t / 60:.1f} min (last 10 episodes) |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
+        at = {}
+        for label, rs in sides:
+            s = [run_summary(r) for r in rs]
+            ev = _evaluation(s)
+            at[label] = [_at(r, t) for r in rs]
+            rows.append(f"| {label} | {len(rs)} | {_spread([x['env_steps'] for x in s])} | "
+                        f"{_spread([x['wall_min'] for x in s], 1)} | "
+                        f"{_spread([x['max_score'] for x in s])} | "
+                        f"{' | '.join(ev.values()) if ev else '- | - | - | -'} | "
+                        f"{_spread([a[0] for a in at[label]])} | "
+                        f"{_spread([a[1] for a in at[label]])} |")
+        lines = ["\n".join(rows)]
+        base_label = sides[0][0]
+        for label, rs in sides[1:]:
+            for what, a, b in (
+                    ("greedy evaluation mean", [run_summary(r)["eval_mean"] for r in best],
+                     [run_summary(r)["eval_mean"] for r in rs]),
+                    (f"score after {t / 60:.1f} min of training", [x[1] for x in at[base_label]],
+                     [x[1] for x in at[label]])):
+                a, b = (np.array([x for x in v if x is not None and np.isfinite(x)], float)
+                        for v in (a, b))
+                if len(a) and len(b):
+                    lines.append(f"- **{label}** against the best configuration, {what}: "
+                                 f"{_spread(b)} against {_spread(a)}: {_verdict(a, b, label)}.")
+        parts.append("\n\n".join(lines))
+    capped = any((r.evaluation or {}).get("truncated") for r in best)
+    if capped:
+        parts.append("Where evaluation episodes reach the step cap, their mean is a lower bound.")
+    return "\n\n".join(parts)
 
 
 def write_report(runs: list[Run], out: Path) -> Path:
@@ -214,6 +280,7 @@ def write_report(runs: list[Run], out: Path) -> Path:
         "Ours (timesteps to max score: env steps when the best training episode ended):",
         table_1(groups),
         "## The paper's comparison", paper_comparison(groups),
+        "## Ablations of the best configuration", ablations(runs),
         "## Each run: how far it got, and what limited it", per_run_table(runs),
         "## Where the agent dies", deaths_table(runs),
         "## Figures",

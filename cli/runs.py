@@ -30,18 +30,26 @@ def _jsonl(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def changes(settings: dict, reference: dict) -> dict:
+    """The configuration settings of a run (``run.json``'s, every service's) that differ from
+    ``reference``, by name (a name two services share, such as ``n_actions``, once)."""
+    merged = {**settings.get("actor-0", {}), **settings.get("replay", {}), **settings.get("learner", {})}
+    return {name: value for name, value in sorted(merged.items())
+            if name not in NOT_CONFIG and reference.get(name) != value}
+
+
+def defaults() -> dict:
+    """Every service's own defaults: the best configuration (the ``best`` preset)."""
+    return {f: v for name in ("replay", "learner", "actor") for f, v in _defaults(name).items()}
+
+
 def config_label(settings: dict) -> str:
     """A configuration's name: its algorithm, then each setting that differs from the
     paper's (the paper's own hyperparameters are the reference every label is read against)."""
-    paper = {**{f: v for name in ("replay", "learner", "actor")
-                for f, v in _defaults(name).items()}, **PRESETS["paper"]}
-    merged = {**settings.get("actor-0", {}), **settings.get("replay", {}), **settings.get("learner", {})}
-    diffs = []
-    for name, value in sorted(merged.items()):
-        if name in NOT_CONFIG or name == "algo" or paper.get(name) == value:
-            continue
-        diffs.append(name if value is True else f"{name}={value}")
-    return ", ".join([merged.get("algo", "?"), *diffs])
+    diffs = changes(settings, {**defaults(), **PRESETS["paper"]})
+    algo = diffs.pop("algo", PRESETS["paper"]["algo"])
+    return ", ".join([algo, *(name if value is True else f"{name}={value}"
+                             for name, value in diffs.items())])
 
 
 def _defaults(service: str) -> dict:
@@ -60,6 +68,7 @@ class Run:
     label: str = ""
     seed: int = 0
     preset: str = ""
+    changes: dict = field(default_factory=dict)  # settings that differ from the best's (defaults)
     wall: np.ndarray = field(default_factory=lambda: np.zeros(0))  # training seconds at each row
 
     @classmethod
@@ -76,7 +85,8 @@ class Run:
         run = cls(path.name, path, metrics, _jsonl(path / "episodes.jsonl"), sessions, evaluation,
                   label=config_label(settings) if settings else path.name,
                   seed=settings.get("learner", {}).get("seed", 0),
-                  preset=sessions[0].get("preset", "?") if sessions else "?")
+                  preset=sessions[0].get("preset", "?") if sessions else "?",
+                  changes=changes(settings, defaults()) if settings else {})
         # Training time is the sum of the log windows: the gaps between resumed sessions,
         # when nothing ran, do not count.
         run.wall = np.cumsum([r["window_s"] for r in metrics])

@@ -8,37 +8,38 @@ from cli.report import main
 from cli.services import SERVICES
 
 
-def _settings(preset: str, algo: str, seed: int, **learner) -> dict:
+def _settings(preset: str, algo: str, seed: int, replay=None, **learner) -> dict:
     """Every service's settings as dino up records them, under a preset."""
     s = {}
     for name, key in (("replay", "replay"), ("learner", "learner"), ("actor", "actor-0")):
         fields = dataclasses.asdict(SERVICES[name].settings())
         s[key] = {k: PRESETS[preset].get(k, v) for k, v in fields.items()}
     s["learner"].update(algo=algo, seed=seed, **learner)
-    s["replay"]["seed"] = seed
+    s["replay"].update(seed=seed, **(replay or {}))
     return s
 
 
-def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, **learner):
-    """A run of 10 log windows of 10 s, ``n_episodes`` episodes, its best one known."""
+def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, windows=10,
+         preset=None, replay=None, **learner):
+    """A run of ``windows`` log windows of 10 s, ``n_episodes`` episodes, its best one known."""
     d = root / name
     d.mkdir()
     rows = [{"time": 1000.0 + 10 * i, "window_s": 10.0, "env_steps": 1000 * (i + 1),
              "env_steps_per_s": 100.0, "updates": 50 * (i + 1), "updates_per_s": 5.0,
-             "samples_per_insert": 1.0} for i in range(10)]
+             "samples_per_insert": 1.0} for i in range(windows)]
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     episodes = []
     for i in range(n_episodes):
         score = best_score if i == n_episodes // 2 else 50 + i
-        episodes.append({"time": 1000.0 + 100 * i / n_episodes, "env_steps": 250 * (i + 1),
+        episodes.append({"time": 1000.0 + 10 * windows * i / n_episodes, "env_steps": 250 * (i + 1),
                          "actor": "actor-0", "score": score, "length": 20 + i, "truncated": False,
                          "speed": 6.0 + i / 10, "obstacle": "CACTUS_SMALL" if i % 2 else "PTERODACTYL_75"})
     (d / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in episodes))
-    preset = "paper" if not learner else "best"
+    preset = preset or ("paper" if not learner else "best")
     (d / "run.json").write_text(json.dumps({"sessions": [{
         "command": f"dino up --algo {algo} --seed {seed}", "preset": preset, "git_commit": "abc",
         "machine": {"cpu": "test"}, "started": "2026-12-16",
-        "settings": _settings(preset, algo, seed, **learner)}]}))
+        "settings": _settings(preset, algo, seed, replay, **learner)}]}))
     if eval_mean is not None:
         results = [{"score": eval_mean + d_, "steps": 100, "truncated": False, "speed": 9.0,
                     "obstacle": "CACTUS_LARGE"} for d_ in (-10, 10)]
@@ -91,6 +92,43 @@ def test_one_seed_each_decides_nothing(tmp_path):
     assert ("greedy evaluation mean: dqn 500 (1 seed), ddqn 2,000 (1 seed): ddqn is higher, but "
             "one seed has no spread to judge the difference by: undecided") in md
     assert "seeds' spread" not in md
+
+
+def test_ablations_beside_the_best_configuration_at_equal_training_time(tmp_path):
+    runs = [_run(tmp_path, "best-0", "ddqn", 0, 9000, eval_mean=5000, preset="best"),
+            _run(tmp_path, "best-1", "ddqn", 1, 9500, eval_mean=5200, preset="best"),
+            _run(tmp_path, "two-0", "ddqn", 0, 4000, eval_mean=3000, n_actions=2),
+            _run(tmp_path, "two-1", "ddqn", 1, 4200, eval_mean=3400, n_actions=2),
+            _run(tmp_path, "spi4-0", "ddqn", 0, 8000, eval_mean=5100, windows=5,
+                 preset="best", replay={"samples_per_insert": 4.0}),
+            _run(tmp_path, "paper-0", "dqn", 0, 900, eval_mean=500)]
+    assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results")]) == 0
+    md = (tmp_path / "results.md").read_text()
+    section = md.split("## Ablations of the best configuration")[1].split("\n## ")[0]
+    # Each setting changed alone, in a table of its own beside the best configuration's runs;
+    # 10 windows of 10 s each: 100 s of training, 10,000 env steps.
+    assert ("| n_actions=3 (the best configuration) | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 9,250 ± 250 | "
+            "5,100 ± 100 | 10 ± 0 | 5,210 | 0 of 4 | 10,000 ± 0 |") in section
+    assert "| n_actions=2 | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 4,100 ± 100 | 3,200 ± 200 |" in section
+    assert ("- **n_actions=2** against the best configuration, greedy evaluation mean: 3,200 ± 200 "
+            "against 5,100 ± 100: n_actions=2 is lower, by more than the seeds' spread.") in section
+    # The replay ratio's run trained 50 s: the best's runs are read after 50 s too (5,000 env
+    # steps; episodes 0-16 of 40 had arrived, the last 10 scored 57-66).
+    assert "env steps after 0.8 min | score after 0.8 min (last 10 episodes) |" in section
+    assert ("| samples_per_insert=2.0 (the best configuration) | 2 | 10,000 ± 0 | 1.7 ± 0.0 | "
+            "9,250 ± 250 | 5,100 ± 100 | 10 ± 0 | 5,210 | 0 of 4 | 5,000 ± 0 | 62 ± 0 |") in section
+    assert ("samples_per_insert=4.0** against the best configuration, greedy evaluation mean: "
+            "5,100 against 5,100 ± 100: samples_per_insert=4.0 is equal, but one seed has no spread "
+            "to judge the difference by: undecided until each has 2 seeds or more.") in section
+    assert ("score after 0.8 min of training: 84 against 62 ± 0: samples_per_insert=4.0 is "
+            "higher, but one seed") in section
+    assert "paper-0" not in section and "dqn" not in section.replace("ddqn", "")
+
+
+def test_no_ablations_without_the_best_configuration_s_own_runs(tmp_path):
+    runs = [_run(tmp_path, "two-0", "ddqn", 0, 4000, eval_mean=3000, n_actions=2)]
+    assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results")]) == 0
+    assert "No ablations yet" in (tmp_path / "results.md").read_text()
 
 
 def test_report_rejects_a_folder_that_is_no_run(tmp_path, capsys):
