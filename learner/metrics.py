@@ -59,18 +59,24 @@ class MetricsLog:
         row["samples_per_insert"] = (
             round((counters["replay_sampled"] - prev["replay_sampled"]) / inserted, 3)
             if inserted > 0 else None)
+        # The share of the window the training loop waited for batches (the replay's rate
+        # limiter holding it back, or batches slower than its gradient steps).
+        row["batch_wait_fraction"] = (
+            round((counters["batch_wait_s"] - prev["batch_wait_s"]) / window, 3) if prev else None)
         if counters["replay_heard"]:
-            self._prev = {"time": now, **{k: counters[k] for k in (*RATES, "replay_sampled")}}
+            self._prev = {"time": now, **{k: counters[k] for k in
+                                          (*RATES, "replay_sampled", "batch_wait_s")}}
         self._file.write(json.dumps(row) + "\n")
         self._scalars(row)
         log.info(
             "%.0fs window%s | env %s steps/s (%d total) | replay in %s/s size %d | "
-            "updates %s/s (%d) | samples %s/s (%s per insert) | episodes %d score mean10 %s "
+            "updates %s/s (%d, waiting for batches %s%%) | samples %s/s (%s per insert) | episodes %d score mean10 %s "
             "max %d | eps %.4f | loss %s | weights v%d lag %s | actors %d | "
             "chunks lost %d dup %d late %d | transitions lost %d",
             window, " (partial: no baseline yet)" if row["partial"] else "",
             _fmt(row["env_steps_per_s"]), row["env_steps"], _fmt(row["transitions_per_s"]),
             row["replay_size"], _fmt(row["updates_per_s"]), row["updates"],
+            _fmt(None if row["batch_wait_fraction"] is None else 100 * row["batch_wait_fraction"], 0),
             _fmt(row["samples_per_s"]), _fmt(row["samples_per_insert"], 2), row["episodes"],
             _fmt(row["score_mean10"]), row["score_max"], row["epsilon"], _fmt(row["loss"], 5),
             row["weights_version"], _fmt(row["policy_lag"], 0), row["actors_alive"],
@@ -85,7 +91,8 @@ class MetricsLog:
                          ("replay/size", "replay_size"),
                          ("replay/samples_per_insert", "samples_per_insert"),
                          ("weights/policy_lag", "policy_lag"),
-                         ("charts/updates_per_s", "updates_per_s")):
+                         ("charts/updates_per_s", "updates_per_s"),
+                         ("charts/batch_wait_fraction", "batch_wait_fraction")):
             if row.get(key) is not None:
                 self._tb.add_scalar(tag, row[key], step)
         self._tb.flush()

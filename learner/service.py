@@ -145,7 +145,7 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
             return {**fleet, "updates": trainer.updates, "samples": trainer.samples,
                     "epsilon": epsilon_at(settings, fleet["env_steps"]), "loss": loss,
                     "q_values": trainer.last_q_mean if trainer.updates else None,
-                    "weights_version": weights.version,
+                    "weights_version": weights.version, "batch_wait_s": round(batch_wait_s, 3),
                     "waiting_for_data": prefetch.waiting_for_data,
                     "learner_rate_limited": prefetch.rate_limited,
                     "rejected": monitor.rejections.snapshot()}
@@ -173,12 +173,15 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
         next_log = time.monotonic() + settings.log_interval_s
         next_progress = 0.0
         loss_sum, loss_n = 0.0, 0
+        batch_wait_s = 0.0  # time the training loop spent waiting for a batch
         try:
             while not stop.is_set():
+                waiting_since = time.monotonic()
                 try:
                     batch = prefetch.batches.get(timeout=0.1)
                 except queue.Empty:
                     batch = None
+                batch_wait_s += time.monotonic() - waiting_since
                 if batch is not None:
                     loss_sum += trainer.step(batch)
                     loss_n += 1

@@ -66,13 +66,16 @@ def test_weights_checkpoints_and_resume(tmp_path, router_endpoint):
     assert before["env_steps"] <= after[0]["env_steps"] <= actor_steps, "env steps not double-counted"
     assert after[0]["episodes"] >= before["episodes"]
     assert all(r["policy_lag"] is None or r["policy_lag"] >= 0 for r in rows)
+    # The share of each window spent waiting for batches: a fraction, from the learner's clock.
+    waits = [r["batch_wait_fraction"] for r in rows if not r["partial"]]
+    assert waits and all(0 <= w <= 1.01 for w in waits), waits
 
     events = EventAccumulator(str(tmp_path / run))
     events.Reload()
     scalars = set(events.Tags()["scalars"])
     for tag in ("charts/episodic_return", "charts/episode_length", "charts/SPS", "charts/epsilon",
                 "losses/td_loss", "losses/q_values", "replay/size", "replay/samples_per_insert",
-                "weights/policy_lag"):
+                "weights/policy_lag", "charts/batch_wait_fraction"):
         assert tag in scalars, tag
     assert "settings" in "".join(events.Tags()["tensors"]), "settings recorded as text"
 
