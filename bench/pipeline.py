@@ -177,9 +177,10 @@ def _rows(read) -> list[dict]:
 
 
 def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-            alive=lambda: True, training: bool = True) -> tuple[list[float], list[float]]:
-    """Env steps/s and the learner's updates/s over ``rounds`` consecutive spans of
-    ``seconds``, from metrics rows.
+            alive=lambda: True, training: bool = True) -> tuple[list[float], ...]:
+    """Env steps/s, the learner's updates/s, samples per insert and the share of the time
+    the learner waited for batches, over ``rounds`` consecutive spans of ``seconds``, from
+    metrics rows.
 
     The first span starts once ``n`` actors are alive, steps grow and (``training``) the
     learner trains or ``warmup_timeout_s`` has passed; rows carry the learner's own clock.
@@ -197,7 +198,7 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {_rows(read)[-2:]}")
         else:
             time.sleep(0.5)
-    rates, updates, ratios = [], [], []
+    rates, updates, ratios, waits = [], [], [], []
     while len(rates) < rounds:
         time.sleep(0.5)
         if not alive():
@@ -211,14 +212,15 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             inserted = end.get("transitions", 0) - start.get("transitions", 0)
             sampled = end.get("replay_sampled", 0) - start.get("replay_sampled", 0)
             ratios.append(sampled / inserted if inserted > 0 else 0.0)
+            waits.append((end.get("batch_wait_s", 0) - start.get("batch_wait_s", 0)) / span)
             start = end
-    return rates, updates, ratios
+    return rates, updates, ratios, waits
 
 
 def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
               training: bool = True, shipped: bool = False,
-              pinned: bool = False) -> tuple[list[float], list[float], list[float]]:
-    """Env steps/s, updates/s and samples per insert of spans. ``training=False``: the
+              pinned: bool = False) -> tuple[list[float], ...]:
+    """Env steps/s, updates/s, samples per insert and batch waits of spans (measure()). ``training=False``: the
     replay never holds enough to serve a batch (its min size is out of reach), so the
     learner takes no gradient step: the pipeline's cost alone. ``shipped``: the replay's
     default rate limiter, as `dino up` runs it (else off, the learner free-running).
@@ -326,7 +328,7 @@ class Compose:
 
 
 def compose_stack(c: Compose, n: int, rounds: int, seconds: float,
-                  warmup_timeout_s: float) -> tuple[list[float], list[float], list[float]]:
+                  warmup_timeout_s: float) -> tuple[list[float], ...]:
     c("up", "-d", "--no-build", "--scale", f"actor={n}")
     try:
         path = f"/data/runs/{c.env['DINO_RUN']}/metrics.jsonl"
@@ -365,36 +367,39 @@ def main(argv: list[str] | None = None) -> int:
     steps: dict[str, dict] = {k: {} for k in kinds}
     updates: dict[str, dict] = {k: {} for k in kinds}
     ratio: dict[str, dict] = {k: {} for k in kinds}
+    wait: dict[str, dict] = {k: {} for k in kinds}
     pair_keeps: dict[str, dict] = {"env_steps": {}, "updates": {}}
     try:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
-            runs = {"solo": (*solo(n, r, s), [])}
+            runs = {"solo": (*solo(n, r, s), [], [])}
             # Pairs in turn, so that a slow minute of the machine falls on both sides.
-            pairs = [((*solo(n, r, s, learner=True, pinned=True), []),
+            pairs = [((*solo(n, r, s, learner=True, pinned=True), [], []),
                       processes(n, r, s, w, pinned=True)) for _ in range(args.pairs)]
             for i, kind in enumerate(("baseline_pinned", "processes_pinned")):
-                runs[kind] = tuple(sum((list(pair[i][j]) for pair in pairs), []) for j in range(3))
+                runs[kind] = tuple(sum((list(pair[i][j]) for pair in pairs), []) for j in range(4))
             for j, figure in enumerate(("env_steps", "updates")):
                 pair_keeps[figure][str(n)] = [round(median(d[j]) / median(b[j]), 3)
                                               for b, d in pairs if median(b[j])]
             if args.unpinned:
-                runs["baseline"] = (*solo(n, r, s, learner=True), [])
+                runs["baseline"] = (*solo(n, r, s, learner=True), [], [])
                 runs["processes"] = processes(n, r, s, w)
             runs["no_training"] = processes(n, r, s, w, training=False)
             runs["shipped"] = processes(n, r, s, w, shipped=True)
             if compose is not None:
                 runs["compose"] = compose_stack(compose, n, r, s, w)
-            for kind, (rates, kind_updates, kind_ratios) in runs.items():
+            for kind, (rates, kind_updates, kind_ratios, kind_waits) in runs.items():
                 steps[kind][str(n)] = median(rates)
                 if any(kind_updates):
                     updates[kind][str(n)] = median(kind_updates)
                 if kind_ratios:
                     ratio[kind][str(n)] = median(kind_ratios)
+                if kind_waits:
+                    wait[kind][str(n)] = median(kind_waits)
             print(f"bench pipeline: {n} actor(s): " + ", ".join(
                 f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}"
                 + (f" ({median(u):.1f} updates/s)" if any(u) else "")
-                for k, (v, u, _) in runs.items()) + f"; pinned pairs keep {pair_keeps}",
+                for k, (v, u, *_) in runs.items()) + f"; pinned pairs keep {pair_keeps}",
                 file=sys.stderr)
     finally:
         if compose is not None:
@@ -408,6 +413,9 @@ def main(argv: list[str] | None = None) -> int:
           "env_steps_per_s": {k: v or None for k, v in steps.items()},
           "updates_per_s": {k: v or None for k, v in updates.items()},
           "samples_per_insert": {k: v or None for k, v in ratio.items()},
+          # The share of the time the distributed learner waited for a batch: near 0, its
+          # gradient steps (its CPU) bound its updates; else batches or the limiter did.
+          "learner_batch_wait_fraction": {k: v or None for k, v in wait.items()},
           # The target: the distributed system keeps >= 90% of the same work done in one
           # place on the same machine, env steps and updates both, each side on the same CPUs.
           "keeps_of_baseline": {f: {n: median(v) for n, v in per_n.items()}
