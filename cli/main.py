@@ -12,7 +12,7 @@ from .presets import PRESETS, preset_name
 from .services import SERVICES
 from .settings import add_settings, settings_from
 
-BENCHES = ("env", "learner", "pipeline", "replay")
+BENCHES = ("env", "learner", "optimizer", "pipeline", "replay")
 
 COMMANDS = {
     "up": "run router, replay, learner and N actors on this machine",

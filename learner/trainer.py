@@ -22,7 +22,10 @@ class Trainer:
         self.device = torch.device(resolve_device(settings.device))
         self.online = (network or QNetwork(settings.n_actions, settings.dueling)).to(self.device)
         self.target = copy.deepcopy(self.online)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr)
+        # Adam's fused kernel, not torch's default on the CPU (a loop over the parameters):
+        # 0.89x the CPU of a whole gradient step of the default network, 0.83x of the
+        # paper's (docs/benchmarks.md, "Learner").
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr, fused=True)
         self.updates = 0
         self.samples = 0
         self.last_q_mean = 0.0
@@ -78,6 +81,10 @@ class Trainer:
     def load_state_dict(self, state: dict) -> None:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        # The kernel is this optimizer's, not the checkpoint's (which may predate it): the
+        # saved groups say fused, so the step counters are cast for the fused kernel too.
+        saved = state["optimizer"]
+        self.optimizer.load_state_dict({**saved, "param_groups": [
+            {**g, "fused": True, "foreach": None} for g in saved["param_groups"]]})
         self.updates = state["updates"]
         self.samples = state["samples"]
