@@ -119,20 +119,31 @@ def write_readme_table(runs: list[Run], readme: Path) -> None:
 
 def per_run_table(runs: list[Run]) -> str:
     """Each run: what it reached and what limited it (medians over its log windows)."""
-    rows = ["| run | configuration | seed | env steps | wall (min) | env steps/s | updates/s | "
+    rows = ["| run | configuration | seed | code | env steps | wall (min) | env steps/s | updates/s | "
             "samples per insert | max score | greedy eval mean (max) |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         ev = r.evaluation
         greedy = f"{ev['score_mean']:,.0f} ({ev['score_max']:,})" if ev else "-"
         rows.append(
-            f"| {r.name} | {r.label} | {r.seed} | {r.env_steps:,} | {r.wall_s / 60:.1f} | "
+            f"| {r.name} | {r.label} | {r.seed} | {_commits(r)} | {r.env_steps:,} | {r.wall_s / 60:.1f} | "
             f"{np.nanmedian(r.column('env_steps_per_s')):.0f} | "
             f"{np.nanmedian(r.column('updates_per_s')):.1f} | "
             f"{_median_or_dash(r.column('samples_per_insert'))} | "
             f"{run_summary(r)['max_score'] or 0:,} | "
             f"{greedy} |")
     return "\n".join(rows)
+
+
+def _commits(run: Run) -> str:
+    """The code each session of a run ran (short commits; -dirty where it had changes)."""
+    seen = []
+    for session in run.sessions:
+        commit = session.get("git_commit") or "?"
+        short = commit[:7] + ("-dirty" if commit.endswith("-dirty") else "")
+        if short not in seen:
+            seen.append(short)
+    return ", ".join(seen) or "?"
 
 
 def _median_or_dash(values: np.ndarray) -> str:

@@ -80,6 +80,8 @@ def test_report_from_run_folders(tmp_path):
     assert re.search(r"DDQN beats DQN\?\*\* greedy evaluation mean: dqn 600 ± 100 \(2 seeds\), "
                      r"ddqn 2,100 ± 100 \(2 seeds\): ddqn is higher, by more than the seeds' spread", md)
     assert "Expected SARSA lags DQN?** best training score" in md
+    # Each run names the code it ran.
+    assert "| dqn-0 | dqn | 0 | abc | 10,000 | 1.7 |" in md
     # Where agents die, counted from the episodes.
     assert "| dqn-0 | greedy eval | 2 | 2 crashes, 0 truncated | CACTUS_LARGE 2 | 9.00 |" in md
 
