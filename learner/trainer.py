@@ -23,8 +23,8 @@ class Trainer:
         self.online = (network or QNetwork(settings.n_actions, settings.dueling)).to(self.device)
         self.target = copy.deepcopy(self.online)
         # Adam's fused kernel, not torch's default on the CPU (a loop over the parameters):
-        # 0.89x the CPU of a whole gradient step of the default network, 0.83x of the
-        # paper's (docs/benchmarks.md, "Learner").
+        # 0.96x the CPU of a whole gradient step of the default network, 0.78x of the
+        # paper's (docs/benchmarks.md, "Adam's kernels").
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr, fused=True)
         self.updates = 0
         self.samples = 0
