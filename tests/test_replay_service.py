@@ -199,8 +199,8 @@ def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
 def test_batches_cross_to_a_local_learner_through_shared_memory(tmp_path, router_endpoint):
     """A batch (1.4 MB) reaches a client on the same host as a reference to the replay's
     shared-memory pool, forwarded by the router; a small reply (credit) stays on TCP. The
-    replay's first large message makes the pool and goes over TCP: every one after it
-    comes through shared memory."""
+    replay's first large messages go over TCP while Zenoh makes the pool (one, or a few on
+    a loaded machine): once batches come through it, they keep coming through it."""
     run, keys = "shm", Keys("shm")
     router = dino("router", "--listen", router_endpoint, "--auth", "off")
     replay = dino("replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),
@@ -209,12 +209,17 @@ def test_batches_cross_to_a_local_learner_through_shared_memory(tmp_path, router
         with open_client(router_endpoint) as session, \
                 SyntheticActor(router_endpoint, run, steps_per_s=2000):
             assert wait_for(lambda: (_stats(session, keys) or ReplayStats(0, 0, 0, 0)).size >= 200, 30)
-            replies = [r.ok for _ in range(4) for r in session.get(
-                keys.sample, payload=encode(SampleRequest(32, 3)), timeout=5) if r.ok]
-            assert len(replies) == 4
-            assert all(r.payload.as_shm() is not None for r in replies[1:]), "batches came over TCP"
-            batch = decode(replies[-1].payload, Batch)
-            assert len(batch) == 32 and batch.frames.nbytes > 1 << 20
+            def batch():
+                return next(r.ok for r in session.get(
+                    keys.sample, payload=encode(SampleRequest(32, 3)), timeout=5) if r.ok)
+
+            # Each reply is let go before the next: a reply held keeps its 1.4 MB of the pool.
+            assert wait_for(lambda: batch().payload.as_shm() is not None, 10, every_s=0.1), \
+                "no batch came through shared memory"
+            assert all(batch().payload.as_shm() is not None for _ in range(3)), \
+                "batches went back to TCP"
+            last = decode(batch().payload, Batch)
+            assert len(last) == 32 and last.frames.nbytes > 1 << 20
             credit = [r.ok for r in session.get(keys.credit, payload=encode(CreditRequest("syn-9", 32)),
                                                 timeout=5) if r.ok]
             assert credit[0].payload.as_shm() is None and decode(credit[0].payload, Credit).granted
