@@ -16,6 +16,7 @@ import numpy as np
 from proto.keys import Keys
 from proto.messages import CreditRequest, TransitionChunk, encode
 from proto.transport import open_client, reliable_publisher
+from replay.table import Table
 
 
 def free_endpoint() -> str:
@@ -67,6 +68,15 @@ def random_chunks(actor: str, n_chunks: int, steps: int = 32, episode: int = 50,
             (pos == 0).astype(np.uint8), rng.integers(0, 2, steps).astype(np.uint8),
             np.full(steps, 0.1, np.float32), (pos == episode - 1).astype(np.uint8),
             np.full(steps, 0.1, np.float32))
+
+
+def random_table(capacity: int, n_chunks: int) -> Table:
+    """A Table of ``capacity`` holding ``n_chunks`` of random_chunks: what the in-process
+    loops the benchmarks measure beside the services sample from."""
+    table = Table(capacity)
+    for c in random_chunks("plain", n_chunks):
+        table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    return table
 
 
 def fill_replay(router: str, run: str, transitions: int, actor: str = "bench-0") -> None:

@@ -25,17 +25,15 @@ import torch
 from cli.settings import to_flags
 from learner.settings import LearnerSettings, resolve_device
 from learner.trainer import Trainer
-from replay.table import Table
 
-from .common import cpu_s, emit, fill_replay, free_endpoint, median, random_chunks, spawn, stop
+from .common import (cpu_s, emit, fill_replay, free_endpoint, median, random_table, spawn,
+                     stop)
 
 
 def plain_updates_per_s(seconds: float, transitions: int, settings: LearnerSettings) -> tuple[float, float]:
     """(updates per wall second, updates per CPU second) of the in-process loop."""
     torch.set_num_threads(settings.torch_threads)
-    table = Table(transitions + 1000)
-    for c in random_chunks("plain", transitions // 32 + 1):
-        table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    table = random_table(transitions + 1000, transitions // 32 + 1)
     trainer = Trainer(settings)
     rng = np.random.default_rng(0)
     batch, n_step = settings.batch_size, settings.n_step

@@ -18,9 +18,8 @@ import torch
 from cli.presets import PRESETS
 from learner.settings import LearnerSettings
 from learner.trainer import Trainer
-from replay.table import Table
 
-from .common import emit, median, random_chunks
+from .common import emit, median, random_table
 
 KERNELS = {"for-loop": {"foreach": False}, "foreach": {"foreach": True}, "fused": {"fused": True}}
 LEARNER_FIELDS = {f.name for f in dataclasses.fields(LearnerSettings)}
@@ -30,9 +29,7 @@ NETWORKS = {"default": LearnerSettings(device="cpu"),
 
 
 def cpu_ms_per_step(settings: LearnerSettings, rounds: int, seconds: float) -> dict[str, list[float]]:
-    table = Table(6000)
-    for c in random_chunks("bench", 6000 // 32):
-        table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    table = random_table(6000, 6000 // 32)
     rng = np.random.default_rng(0)
     batches = [table.sample(settings.batch_size, rng, settings.n_step) for _ in range(50)]
     trainers = {}

@@ -118,14 +118,11 @@ def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None
 
     from learner.settings import LearnerSettings
     from learner.trainer import Trainer
-    from replay.table import Table
 
-    from .common import random_chunks
+    from .common import random_table
 
     settings = LearnerSettings(device="cpu")
-    table = Table(6000)
-    for c in random_chunks("plain", 6000 // 32):
-        table.add(c.actor, c.frames, c.first, c.actions, c.rewards, c.terminals, c.epsilons)
+    table = random_table(6000, 6000 // 32)
     torch.set_num_threads(settings.torch_threads)
     trainer, rng = Trainer(settings), np.random.default_rng(0)
     for r in range(rounds):
