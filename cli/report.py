@@ -27,8 +27,13 @@ PAPER_TABLE_1 = ("| | Expected SARSA | DQN | DDQN |\n|---|---|---|---|\n"
                  "| avg episode length (steps) | 73.16 | 187.10 | 98.54 |")
 
 
+def _known(values) -> np.ndarray:
+    """The values that are there: None and NaN left out."""
+    return np.array([x for x in values if x is not None and np.isfinite(x)], float)
+
+
 def _spread(values, digits: int = 0) -> str:
-    v = np.array([x for x in values if x is not None and np.isfinite(x)], float)
+    v = _known(values)
     if not len(v):
         return "-"
     fmt = f"{{:,.{digits}f}}"
@@ -181,9 +186,7 @@ def paper_comparison(groups: dict[str, list[Run]]) -> str:
     lines = []
 
     def stats(runs, key):
-        values = (run_summary(r)[key] for r in runs)
-        v = np.array([x for x in values if x is not None], float)
-        return v
+        return _known(run_summary(r)[key] for r in runs)
 
     for other, claim in (("ddqn", "DDQN beats DQN"), ("esarsa", "Expected SARSA lags DQN")):
         if other not in have:
@@ -240,9 +243,9 @@ def ablations(runs: list[Run]) -> str:
                 f"| eval std | eval max | eval episodes at the cap | env steps after {t / 60:.1f} "
                 f"min | score after {t / 60:.1f} min (last 10 episodes) |",
                 "|---|---|---|---|---|---|---|---|---|---|---|"]
-        at = {}
+        summaries, at = {}, {}
         for label, rs in sides:
-            s = [run_summary(r) for r in rs]
+            s = summaries[label] = [run_summary(r) for r in rs]
             ev = _evaluation(s)
             at[label] = [_at(r, t) for r in rs]
             rows.append(f"| {label} | {len(rs)} | {_spread([x['env_steps'] for x in s])} | "
@@ -253,14 +256,13 @@ def ablations(runs: list[Run]) -> str:
                         f"{_spread([a[1] for a in at[label]])} |")
         lines = ["\n".join(rows)]
         base_label = sides[0][0]
-        for label, rs in sides[1:]:
+        for label, _ in sides[1:]:
             for what, a, b in (
-                    ("greedy evaluation mean", [run_summary(r)["eval_mean"] for r in best],
-                     [run_summary(r)["eval_mean"] for r in rs]),
+                    ("greedy evaluation mean", [x["eval_mean"] for x in summaries[base_label]],
+                     [x["eval_mean"] for x in summaries[label]]),
                     (f"score after {t / 60:.1f} min of training", [x[1] for x in at[base_label]],
                      [x[1] for x in at[label]])):
-                a, b = (np.array([x for x in v if x is not None and np.isfinite(x)], float)
-                        for v in (a, b))
+                a, b = _known(a), _known(b)
                 if len(a) and len(b):
                     lines.append(f"- **{label}** against the best configuration, {what}: "
                                  f"{_spread(b)} against {_spread(a)}: {_verdict(a, b, label)}.")
