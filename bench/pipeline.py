@@ -217,8 +217,8 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
 def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
               training: bool = True, shipped: bool = False,
               pinned: bool = False) -> tuple[list[float], ...]:
-    """Env steps/s, updates/s, samples per insert and batch waits of spans (measure()). ``training=False``: the
-    replay never holds enough to serve a batch (its min size is out of reach), so the
+    """Env steps/s, updates/s, samples per insert and batch waits of spans (measure()).
+    ``training=False``: the replay never holds enough to serve a batch (its min size is out of reach), so the
     learner takes no gradient step: the pipeline's cost alone. ``shipped``: the replay's
     default rate limiter, as `dino up` runs it (else off, the learner free-running).
     ``pinned``: the learner and the actors on the CPUs of role_cpus."""

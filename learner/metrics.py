@@ -70,9 +70,9 @@ class MetricsLog:
         self._scalars(row)
         log.info(
             "%.0fs window%s | env %s steps/s (%d total) | replay in %s/s size %d | "
-            "updates %s/s (%d, waiting for batches %s%%) | samples %s/s (%s per insert) | episodes %d score mean10 %s "
-            "max %d | eps %.4f | loss %s | weights v%d lag %s | actors %d | "
-            "chunks lost %d dup %d late %d | transitions lost %d",
+            "updates %s/s (%d, waiting for batches %s%%) | samples %s/s (%s per insert) | "
+            "episodes %d score mean10 %s max %d | eps %.4f | loss %s | weights v%d lag %s | "
+            "actors %d | chunks lost %d dup %d late %d | transitions lost %d",
             window, " (partial: no baseline yet)" if row["partial"] else "",
             _fmt(row["env_steps_per_s"]), row["env_steps"], _fmt(row["transitions_per_s"]),
             row["replay_size"], _fmt(row["updates_per_s"]), row["updates"],

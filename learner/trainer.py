@@ -13,6 +13,12 @@ from .loss import batch_loss
 from .settings import LearnerSettings, resolve_device
 
 
+# Adam's fused kernel, not torch's default on the CPU (a loop over the parameters): 0.96x
+# the CPU of a whole gradient step of the default network, 0.78x of the paper's
+# (docs/benchmarks.md, "Adam's kernels").
+ADAM_KERNEL = {"fused": True, "foreach": None}
+
+
 class Trainer:
     """One gradient step per batch, by the rule, loss and clipping of the settings."""
 
@@ -22,10 +28,7 @@ class Trainer:
         self.device = torch.device(resolve_device(settings.device))
         self.online = (network or QNetwork(settings.n_actions, settings.dueling)).to(self.device)
         self.target = copy.deepcopy(self.online)
-        # Adam's fused kernel, not torch's default on the CPU (a loop over the parameters):
-        # 0.96x the CPU of a whole gradient step of the default network, 0.78x of the
-        # paper's (docs/benchmarks.md, "Adam's kernels").
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr, fused=True)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=settings.lr, **ADAM_KERNEL)
         self.updates = 0
         self.samples = 0
         self.last_q_mean = 0.0
@@ -82,9 +85,9 @@ class Trainer:
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         # The kernel is this optimizer's, not the checkpoint's (which may predate it): the
-        # saved groups say fused, so the step counters are cast for the fused kernel too.
+        # saved groups name it, so the step counters are cast for it too.
         saved = state["optimizer"]
         self.optimizer.load_state_dict({**saved, "param_groups": [
-            {**g, "fused": True, "foreach": None} for g in saved["param_groups"]]})
+            {**g, **ADAM_KERNEL} for g in saved["param_groups"]]})
         self.updates = state["updates"]
         self.samples = state["samples"]
