@@ -20,7 +20,7 @@ from .services import SERVICES
 NOT_CONFIG = {"router", "credentials", "run", "runs_dir", "resume", "seed", "id", "device",
               "torch_threads", "log_interval_s", "checkpoint_every", "checkpoint_interval_s",
               "snapshot_interval_s", "stats_interval_s", "total_env_steps", "prefetch",
-              "transport", "max_steps"}
+              "batches_per_request", "transport", "max_steps"}
 EVAL_FILE = "eval.json"
 
 

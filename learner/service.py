@@ -1,19 +1,21 @@
 """The learner service: pulls batches from the replay, trains, broadcasts weights."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 import zenoh
 
 from proto.keys import Keys
 from proto.runs import resumes
-from proto.messages import (UNKNOWN_ACTION, Batch, PriorityUpdate, Progress, SampleRequest,
-                            WireError, decode, encode)
+from proto.messages import (MAX_BATCH, UNKNOWN_ACTION, Batch, PriorityUpdate, Progress,
+                            SampleRequest, WireError, decode, encode)
 from proto.network import QNetwork, to_weights
 from proto.transport import (MSGPACK, Rejections, newest_publisher, open_client,
                              release_free_memory, reliable_publisher, status_publisher)
@@ -27,8 +29,25 @@ from .trainer import Trainer
 log = logging.getLogger("learner")
 
 
+def split(batch: Batch, size: int) -> list[Batch]:
+    """``batch`` as consecutive batches of ``size`` transitions (the last may be shorter)."""
+    if len(batch) <= size:
+        return [batch]
+    arrays = [f.name for f in Batch.FIELDS
+              if f.size_of is None and isinstance(getattr(batch, f.name), np.ndarray)]
+    return [dataclasses.replace(batch, **{name: getattr(batch, name)[i:i + size]
+                                          for name in arrays})
+            for i in range(0, len(batch), size)]
+
+
+def batches_per_request(settings: LearnerSettings) -> int:
+    """The settings' batches_per_request, as many as one request may hold (MAX_BATCH)."""
+    return max(1, min(settings.batches_per_request, MAX_BATCH // settings.batch_size))
+
+
 class Prefetcher:
-    """Keeps up to ``depth`` batches requested ahead, on its own thread."""
+    """Keeps up to ``prefetch`` batches requested ahead, on its own thread; each request
+    draws ``batches_per_request`` of them at once."""
 
     RATE_LIMITED_WAIT_S = 0.005
 
@@ -38,7 +57,9 @@ class Prefetcher:
         self.waiting_for_data = True
         self.rate_limited = 0  # requests the replay's rate limiter told to wait
         self._querier = session.declare_querier(keys.sample, timeout=5.0)
-        self._request = encode(SampleRequest(settings.batch_size, settings.n_step))
+        self._batch_size = settings.batch_size
+        self._request = encode(SampleRequest(settings.batch_size * batches_per_request(settings),
+                                             settings.n_step))
         self._stop = threading.Event()
         self._n_actions = settings.n_actions
         self._rejections = rejections
@@ -84,12 +105,13 @@ class Prefetcher:
                 self._stop.wait(0.2)  # no replay yet, or fewer transitions than its min size
                 continue
             self.waiting_for_data = False
-            while not self._stop.is_set():
-                try:
-                    self.batches.put(batch, timeout=0.2)
-                    break
-                except queue.Full:
-                    pass
+            for part in split(batch, self._batch_size):
+                while not self._stop.is_set():
+                    try:
+                        self.batches.put(part, timeout=0.2)
+                        break
+                    except queue.Full:
+                        pass
 
 
 class WeightsBroadcaster:

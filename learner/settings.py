@@ -58,6 +58,8 @@ class LearnerSettings:
     """Gradient steps between two weight broadcasts."""
     prefetch: Annotated[int, AT_LEAST_ONE] = 4
     """Batches requested ahead of training, so the learner never waits on the network."""
+    batches_per_request: Annotated[int, Range(1, MAX_BATCH)] = 2
+    """Batches drawn by one request to the replay, so that a round trip's fixed cost is shared by that many gradient steps (at most 512 transitions a request: fewer when batch_size is large)."""
     total_env_steps: Annotated[int, NON_NEGATIVE] = 0
     """Stop the run (checkpoint, then exit 0) once the actors have made this many env steps (0: never)."""
     log_interval_s: Annotated[float, POSITIVE] = 10.0

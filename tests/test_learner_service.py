@@ -17,6 +17,11 @@ def _rows(path):
     return [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
 
 
+def _served(rows):
+    """The distinct totals of transitions the replay served, as the learner's rows report."""
+    return {r["replay_sampled"] for r in rows} - {0}
+
+
 def _stop(proc, timeout=20):
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=timeout)
@@ -119,12 +124,14 @@ def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
                   "--samples-per-insert", "0", "--snapshot-interval-s", "0"),
              dino("learner", *common, "--runs-dir", str(tmp_path), "--log-interval-s", "1",
                   "--n-step", "3", "--algo", "ddqn", "--dueling", "--loss", "huber",
-                  "--max-grad-norm", "10")]
+                  "--max-grad-norm", "10", "--batches-per-request", "4")]
     try:
         with SyntheticActor(router_endpoint, run):
             def trained():
                 rows = _rows(metrics)
-                return rows and rows[-1]["updates"] >= 30 and rows[-1]["replay_priorities_updated"] >= LearnerSettings().batch_size * 20
+                return (rows and rows[-1]["updates"] >= 30
+                        and rows[-1]["replay_priorities_updated"] >= LearnerSettings().batch_size * 20
+                        and len(_served(rows)) >= 4)
             assert wait_for(trained, 90), _rows(metrics)[-1:]
         for proc in reversed(procs):
             _stop(proc)
@@ -136,3 +143,8 @@ def test_prioritized_n_step_training_over_zenoh(tmp_path, router_endpoint):
     # The last window with updates in it (the final, shorter one may have none).
     last = [r for r in _rows(metrics) if r["loss"] is not None][-1]
     assert last["loss"] == last["loss"] and last["updates"] >= 30, "a finite loss"
+    # Each request drew 4 batches (the replay counts what it served), each a gradient step.
+    size = LearnerSettings().batch_size
+    served = _served(_rows(metrics))
+    assert all(n % (4 * size) == 0 for n in served), served
+    assert last["samples"] == last["updates"] * size

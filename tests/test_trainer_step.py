@@ -5,6 +5,7 @@ import pytest
 import torch
 from torch import nn
 
+from learner.service import batches_per_request, split
 from learner.settings import LearnerSettings
 from learner.trainer import Trainer
 from proto.messages import STACK, Batch
@@ -64,3 +65,21 @@ def test_step_on_known_values(prioritized):
     np.testing.assert_allclose(trainer.last_td.numpy(), np.abs(q - y), rtol=1e-5)
     assert trainer.updates == 1 and trainer.samples == 3
     assert trainer.online.scale.item() != 1.0, "the step moved the network"
+
+
+def test_a_request_of_several_batches_is_split_into_batches_of_the_batch_size():
+    """The learner draws batches_per_request batches in one request and trains on each
+    alone: every per-transition array is sliced, the draw's size and kind kept."""
+    batch, _ = _batch(prioritized=True)
+    parts = split(batch, 2)
+    assert [len(p) for p in parts] == [2, 1]
+    for name in ("frames", "actions", "rewards", "steps", "terminals", "next_actions",
+                 "next_epsilons", "ids", "probs"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
+                                      getattr(batch, name))
+    assert all(p.size == batch.size and p.prioritized and p.n_step == 3 for p in parts)
+    assert split(batch, 3) == [batch]
+    assert batches_per_request(LearnerSettings(batch_size=32, batches_per_request=4)) == 4
+    # Never more than a request may ask for (MAX_BATCH transitions), and at least one batch.
+    assert batches_per_request(LearnerSettings(batch_size=200, batches_per_request=4)) == 2
+    assert batches_per_request(LearnerSettings(batch_size=512, batches_per_request=4)) == 1
