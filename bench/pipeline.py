@@ -55,6 +55,9 @@ from .common import emit, free_endpoint, median, spawn, stop
 ROOT = Path(__file__).resolve().parent.parent
 EPSILON = 0.1  # the learner's epsilon_start: what actors use at the start of a run
 NEVER = 10**9  # a replay min size no run reaches: no batch is ever served
+# The learner's log interval: each window costs it a metrics row, TensorBoard scalars and a
+# heap trim, so no shorter than the spans (10 s by default) need; dino up logs every 10 s.
+LOG_INTERVAL_S = "5"
 
 
 # --- solo: the actor's loop, publishing nothing ---------------------------------------------
@@ -168,16 +171,33 @@ def solo(n: int, rounds: int, seconds: float, learner: bool = False,
 
 # --- the distributed system: metrics.jsonl rows -> env steps/s over spans -------------------
 
-def _rows(read) -> list[dict]:
-    text = read()
+def _rows(text: str) -> list[dict]:
     return [json.loads(line) for line in text.splitlines() if line.strip().startswith("{")]
 
 
-def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
+class MetricsTail:
+    """The rows of a growing metrics.jsonl, each line parsed once: the benchmark reads
+    twice a second, and parsing the whole file each time would cost the CPU it measures."""
+
+    def __init__(self, path: Path) -> None:
+        self._path, self._offset, self._rows = path, 0, []
+
+    def __call__(self) -> list[dict]:
+        if self._path.exists():
+            with self._path.open("rb") as f:
+                f.seek(self._offset)
+                text = f.read()
+            whole = text[:text.rfind(b"\n") + 1]  # a line still being written waits
+            self._offset += len(whole)
+            self._rows += _rows(whole.decode())
+        return self._rows
+
+
+def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             alive=lambda: True, training: bool = True) -> tuple[list[float], ...]:
     """Env steps/s, the learner's updates/s, samples per insert and the share of the time
     the learner waited for batches, over ``rounds`` consecutive spans of ``seconds``, from
-    metrics rows.
+    the metrics rows ``rows()`` returns.
 
     The first span starts once ``n`` actors are alive, steps grow and (``training``) the
     learner trains or ``warmup_timeout_s`` has passed; rows carry the learner's own clock.
@@ -187,12 +207,11 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
     while start is None:
         if not alive():
             raise RuntimeError("a service of the stack exited during warm-up")
-        rows = [r for r in _rows(read) if r.get("actors_alive") == n and r.get("env_steps", 0) > 0]
-        if rows and (not training or rows[-1].get("updates", 0) > 0
-                     or time.monotonic() > deadline):
-            start = rows[-1]
+        up = [r for r in rows() if r.get("actors_alive") == n and r.get("env_steps", 0) > 0]
+        if up and (not training or up[-1].get("updates", 0) > 0 or time.monotonic() > deadline):
+            start = up[-1]
         elif time.monotonic() > deadline + 120:
-            raise RuntimeError(f"{n} actor(s) never stepped; last rows: {_rows(read)[-2:]}")
+            raise RuntimeError(f"{n} actor(s) never stepped; last rows: {rows()[-2:]}")
         else:
             time.sleep(0.5)
     rates, updates, ratios, waits = [], [], [], []
@@ -200,7 +219,7 @@ def measure(read, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         time.sleep(0.5)
         if not alive():
             raise RuntimeError("a service of the stack exited")
-        later = [r for r in _rows(read) if r["time"] >= start["time"] + seconds]
+        later = [r for r in rows() if r["time"] >= start["time"] + seconds]
         if later:
             end = later[0]
             span = end["time"] - start["time"]
@@ -234,15 +253,14 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
                  spawn("replay", *common, "--runs-dir", runs, *limiter,
                        "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay")),
-                 spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", "1",
+                 spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", LOG_INTERVAL_S,
                        "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
         procs += [spawn("actor", *common, "--id", f"bench-{i}",
                         "--credentials", str(secrets / actor_user(f"bench-{i}")),
                         cpus=cpus["actor"]) for i in range(n)]
         metrics = Path(runs) / run / "metrics.jsonl"
         try:
-            return measure(lambda: metrics.read_text() if metrics.exists() else "", n, rounds,
-                           seconds, warmup_timeout_s,
+            return measure(MetricsTail(metrics), n, rounds, seconds, warmup_timeout_s,
                            alive=lambda: all(p.poll() is None for p in procs), training=training)
         finally:
             stop(*reversed(procs))
@@ -261,7 +279,7 @@ class Compose:
         self.cmd = [binary, "-f", str(ROOT / "docker-compose.yml")]
         self.env = {**os.environ, "DINO_PROJECT": f"dinobench{os.getpid()}",
                     "DINO_ROUTER_PORT": free_endpoint().rsplit(":", 1)[1], "DINO_RUN": "bench",
-                    "DINO_RESTART": "no", "DINO_LOG_INTERVAL_S": "1",
+                    "DINO_RESTART": "no", "DINO_LOG_INTERVAL_S": LOG_INTERVAL_S,
                     "DINO_SAMPLES_PER_INSERT": "0", "DINO_SNAPSHOT_INTERVAL_S": "0",
                     "COMPOSE_PARALLEL_LIMIT": "1"}
         # The stack's own credentials, for the containers' user, as its README makes them.
@@ -329,8 +347,8 @@ def compose_stack(c: Compose, n: int, rounds: int, seconds: float,
     c("up", "-d", "--no-build", "--scale", f"actor={n}")
     try:
         path = f"/data/runs/{c.env['DINO_RUN']}/metrics.jsonl"
-        return measure(lambda: c("exec", "-T", "learner", "cat", path, check=False), n, rounds,
-                       seconds, warmup_timeout_s)
+        return measure(lambda: _rows(c("exec", "-T", "learner", "cat", path, check=False)), n,
+                       rounds, seconds, warmup_timeout_s)
     finally:
         c("down", "-v", "--timeout", "15", check=False)
 
