@@ -27,6 +27,12 @@ PAPER_TABLE_1 = ("| | Expected SARSA | DQN | DDQN |\n|---|---|---|---|\n"
                  "| avg episode length (steps) | 73.16 | 187.10 | 98.54 |")
 
 
+GOAL_MEAN = 10_000
+GOAL_TRAINING_S = 2 * 3600
+"""The goal: the best configuration's greedy mean over the 20 seeded episodes, reached
+within 2 hours of training on a 2-core machine."""
+
+
 def _known(values) -> np.ndarray:
     """The values that are there: None and NaN left out."""
     return np.array([x for x in values if x is not None and np.isfinite(x)], float)
@@ -273,6 +279,35 @@ def ablations(runs: list[Run]) -> str:
     return "\n\n".join(parts)
 
 
+def goal(runs: list[Run]) -> str:
+    """Each evaluated run of the best configuration (the default preset, nothing changed)
+    against the goal, and its seeds' mean."""
+    best = [r for r in runs if r.preset == DEFAULT and not r.changes and r.evaluation]
+    if not best:
+        return "No evaluated run of the best configuration yet."
+
+    def verdict(mean: float, training_s: float) -> str:
+        if training_s > GOAL_TRAINING_S:
+            return f"trained longer than {GOAL_TRAINING_S / 3600:.0f} hours"
+        return "reached" if mean >= GOAL_MEAN else f"short by {GOAL_MEAN - mean:,.0f}"
+
+    rows = ["| run | seed | training (min) | greedy eval mean | min | max | episodes at the cap "
+            "| the goal |", "|---|---|---|---|---|---|---|---|"]
+    for r in best:
+        ev = r.evaluation
+        rows.append(f"| {r.name} | {r.seed} | {r.wall_s / 60:.1f} | {ev['score_mean']:,.0f} | "
+                    f"{ev['score_min']:,} | {ev['score_max']:,} | {ev['truncated']} of "
+                    f"{ev['episodes']} | {verdict(ev['score_mean'], r.wall_s)} |")
+    means = _known(r.evaluation["score_mean"] for r in best)
+    lines = ["\n".join(rows),
+             f"Over {_seeds(len(means))}: a greedy mean of {_spread(means)}, "
+             f"{verdict(means.mean(), max(r.wall_s for r in best))}; the weakest seed's "
+             f"{means.min():,.0f}, {verdict(means.min(), 0)}."]
+    if any(r.evaluation["truncated"] for r in best):
+        lines.append("Where evaluation episodes reach the step cap, their mean is a lower bound.")
+    return "\n\n".join(lines)
+
+
 def write_report(runs: list[Run], out: Path) -> Path:
     from . import plots
 
@@ -292,6 +327,8 @@ def write_report(runs: list[Run], out: Path) -> Path:
         "The paper's (about 8 hours per algorithm, real-time game):", PAPER_TABLE_1,
         "Ours (timesteps to max score: env steps when the best training episode ended):",
         table_1(groups),
+        f"## The goal: a greedy mean of {GOAL_MEAN:,} within {GOAL_TRAINING_S // 3600} hours "
+        "of training", goal(runs),
         "## The paper's comparison", paper_comparison(groups),
         "## Ablations of the best configuration", ablations(runs),
         "## Each run: how far it got, and what limited it", per_run_table(runs),

@@ -20,7 +20,7 @@ def _settings(preset: str, algo: str, seed: int, replay=None, **learner) -> dict
 
 
 def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, windows=10,
-         preset=None, replay=None, **learner):
+         preset=None, replay=None, capped=0, **learner):
     """A run of ``windows`` log windows of 10 s, ``n_episodes`` episodes, its best one known."""
     d = root / name
     d.mkdir()
@@ -45,7 +45,8 @@ def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, wind
                     "obstacle": "CACTUS_LARGE"} for d_ in (-10, 10)]
         (d / "eval.json").write_text(json.dumps({
             "score_mean": eval_mean, "score_std": 10.0, "score_max": eval_mean + 10,
-            "episodes": 2, "truncated": 0, "results": results}))
+            "score_min": eval_mean - 10, "episodes": 2, "truncated": capped,
+            "results": results}))
     return d
 
 
@@ -125,6 +126,24 @@ def test_ablations_beside_the_best_configuration_at_equal_training_time(tmp_path
     assert ("score after 0.8 min of training: 84 against 62 ± 0: samples_per_insert=4.0 is "
             "higher, but one seed") in section
     assert "paper-0" not in section and "dqn" not in section.replace("ddqn", "")
+
+
+def test_the_goal_per_seed_of_the_best_configuration_and_over_its_seeds(tmp_path):
+    runs = [_run(tmp_path, "best-0", "ddqn", 0, 90000, eval_mean=38000, preset="best", capped=2),
+            _run(tmp_path, "best-1", "ddqn", 1, 9500, eval_mean=8000, preset="best"),
+            _run(tmp_path, "two-0", "ddqn", 0, 4000, eval_mean=3000, n_actions=2),
+            _run(tmp_path, "paper-0", "dqn", 0, 900, eval_mean=500)]
+    assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results")]) == 0
+    md = (tmp_path / "results.md").read_text()
+    section = md.split("## The goal: a greedy mean of 10,000 within 2 hours of training")[1]
+    section = section.split("\n## ")[0]
+    # Only the best configuration's own runs (no ablation, no other preset), each judged.
+    assert "| best-0 | 0 | 1.7 | 38,000 | 37,990 | 38,010 | 2 of 2 | reached |" in section
+    assert "| best-1 | 1 | 1.7 | 8,000 | 7,990 | 8,010 | 0 of 2 | short by 2,000 |" in section
+    assert "two-0" not in section and "paper-0" not in section
+    assert ("Over 2 seeds: a greedy mean of 23,000 ± 15,000, reached; the weakest seed's 8,000, "
+            "short by 2,000.") in section
+    assert "their mean is a lower bound" in section
 
 
 def test_no_ablations_without_the_best_configuration_s_own_runs(tmp_path):
