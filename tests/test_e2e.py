@@ -21,10 +21,12 @@ def test_whole_loop_trains_delivers_weights_and_stops_cleanly(tmp_path, router_e
     up = dino("up", "--actors", "1", "--run", "e2e", "--router", router_endpoint,
               "--runs-dir", str(tmp_path), "--log-interval-s", "3", "--min-size", "300")
     try:
-        # Trained weights (v2 comes after the learner's first 50 updates) reach the actor.
+        # Trained weights (v2 comes after the learner's first 50 updates) reach the actor, and
+        # two windows see its env steps (the first window may already hold v2 on a slow machine).
         def done():
             rows = _rows(metrics)
-            return rows if rows and max(rows[-1]["actor_policy_versions"].values() or [0]) >= 2 else None
+            return rows if (len(rows) >= 2 and rows[-1]["env_steps"] > rows[0]["env_steps"]
+                            and max(rows[-1]["actor_policy_versions"].values() or [0]) >= 2) else None
         rows = wait_for(done, timeout_s=150, every_s=1)
         assert rows, f"no trained weights reached the actor; metrics rows: {_rows(metrics)}"
         browsers = browser_descendants(up.pid)
