@@ -162,7 +162,8 @@ class Array:
         return a
 
     def dump(self, value):
-        return np.ascontiguousarray(value, self.dtype).tobytes()
+        # A view of the array's bytes, not a copy: msgpack copies them once, into the message.
+        return memoryview(np.ascontiguousarray(value, self.dtype).reshape(-1).view(np.uint8))
 
     def doc(self) -> tuple[str, str]:
         dims = ", ".join(str(s) for s in self.shape)

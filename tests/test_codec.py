@@ -142,6 +142,24 @@ def test_each_value_is_checked_against_its_domain(change, reason):
     assert _reason(_chunk_fields(**change)) == reason
 
 
+def test_arrays_cross_as_raw_little_endian_bytes_in_c_order():
+    """What proto/README.md declares, whatever the array's layout in memory: a transposed
+    frame stack and a strided slice of floats go out as their C-order bytes."""
+    import msgpack
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (80, 80, 3), dtype=np.uint8).transpose(2, 0, 1)
+    rewards = rng.normal(size=6).astype(">f4")[::2]
+    chunk = m.TransitionChunk("a0", 1, 0, 0, frames, np.zeros(3, np.uint8), np.zeros(3, np.uint8),
+                              rewards, np.zeros(3, np.uint8), np.zeros(3, np.float32))
+    wire = msgpack.unpackb(m.encode(chunk))
+    assert wire["frames"] == np.ascontiguousarray(frames).tobytes()
+    assert wire["rewards"] == rewards.astype("<f4").tobytes()
+    back = m.decode(m.encode(chunk), m.TransitionChunk)
+    np.testing.assert_array_equal(back.frames, frames)
+    np.testing.assert_array_equal(back.rewards, rewards)
+
+
 def test_valid_edges_pass():
     m.decode(_chunk_fields(actor="é" * 32), m.TransitionChunk)  # 64 bytes
     m.decode(_chunk_fields(epsilons=np.array([0, 1, 0.5], "<f4").tobytes()), m.TransitionChunk)
