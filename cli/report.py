@@ -31,6 +31,7 @@ GOAL_MEAN = 10_000
 GOAL_TRAINING_S = 2 * 3600
 """The goal: the best configuration's greedy mean over the 20 seeded episodes, reached
 within 2 hours of training on a 2-core machine."""
+CAPPED = "Where evaluation episodes reach the step cap, their mean is a lower bound."
 
 
 def _known(values) -> np.ndarray:
@@ -275,7 +276,7 @@ def ablations(runs: list[Run]) -> str:
         parts.append("\n\n".join(lines))
     capped = any((r.evaluation or {}).get("truncated") for r in best)
     if capped:
-        parts.append("Where evaluation episodes reach the step cap, their mean is a lower bound.")
+        parts.append(CAPPED)
     return "\n\n".join(parts)
 
 
@@ -299,12 +300,14 @@ def goal(runs: list[Run]) -> str:
                     f"{ev['score_min']:,} | {ev['score_max']:,} | {ev['truncated']} of "
                     f"{ev['episodes']} | {verdict(ev['score_mean'], r.wall_s)} |")
     means = _known(r.evaluation["score_mean"] for r in best)
+    weakest = min(best, key=lambda r: r.evaluation["score_mean"])
     lines = ["\n".join(rows),
              f"Over {_seeds(len(means))}: a greedy mean of {_spread(means)}, "
              f"{verdict(means.mean(), max(r.wall_s for r in best))}; the weakest seed's "
-             f"{means.min():,.0f}, {verdict(means.min(), 0)}."]
+             f"{weakest.evaluation['score_mean']:,.0f}, "
+             f"{verdict(weakest.evaluation['score_mean'], weakest.wall_s)}."]
     if any(r.evaluation["truncated"] for r in best):
-        lines.append("Where evaluation episodes reach the step cap, their mean is a lower bound.")
+        lines.append(CAPPED)
     return "\n\n".join(lines)
 
 
