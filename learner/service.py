@@ -8,7 +8,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 import zenoh
 
@@ -17,6 +16,7 @@ from proto.runs import resumes
 from proto.messages import (MAX_BATCH, UNKNOWN_ACTION, Batch, PriorityUpdate, Progress,
                             SampleRequest, WireError, decode, encode)
 from proto.network import QNetwork, to_weights
+from proto.schema import Array
 from proto.transport import (MSGPACK, Rejections, newest_publisher, open_client,
                              release_free_memory, reliable_publisher, status_publisher)
 
@@ -29,14 +29,17 @@ from .trainer import Trainer
 log = logging.getLogger("learner")
 
 
+PER_TRANSITION = tuple(f.name for f in Batch.FIELDS
+                       if isinstance(f.kind, Array) and f.kind.shape[0] == "n")
+"""The Batch fields declared with one row per transition."""
+
+
 def split(batch: Batch, size: int) -> list[Batch]:
     """``batch`` as consecutive batches of ``size`` transitions (the last may be shorter)."""
     if len(batch) <= size:
         return [batch]
-    arrays = [f.name for f in Batch.FIELDS
-              if f.size_of is None and isinstance(getattr(batch, f.name), np.ndarray)]
     return [dataclasses.replace(batch, **{name: getattr(batch, name)[i:i + size]
-                                          for name in arrays})
+                                          for name in PER_TRANSITION})
             for i in range(0, len(batch), size)]
 
 
