@@ -43,10 +43,13 @@ def defaults() -> dict:
     return {f: v for name in ("replay", "learner", "actor") for f, v in _defaults(name).items()}
 
 
-def config_label(settings: dict) -> str:
+def config_label(settings: dict, preset: str) -> str:
     """A configuration's name: its algorithm, then each setting that differs from the
-    paper's (the paper's own hyperparameters are the reference every label is read against)."""
-    diffs = changes(settings, {**defaults(), **PRESETS["paper"]})
+    paper's (the paper's own hyperparameters are the reference every label is read against)
+    or from its own preset's (so that an ablation back at the paper's value still names it)."""
+    diffs = changes(settings, {**defaults(), **PRESETS.get(preset, {})})
+    diffs.update(changes(settings, {**defaults(), **PRESETS["paper"]}))
+    diffs = dict(sorted(diffs.items()))
     algo = diffs.pop("algo", PRESETS["paper"]["algo"])
     return ", ".join([algo, *(name if value is True else f"{name}={value}"
                              for name, value in diffs.items())])
@@ -82,10 +85,10 @@ class Run:
         sessions = record["sessions"]
         settings = sessions[0]["settings"] if sessions else {}
         evaluation = json.loads((path / EVAL_FILE).read_text()) if (path / EVAL_FILE).is_file() else None
+        preset = sessions[0].get("preset", "?") if sessions else "?"
         run = cls(path.name, path, metrics, _jsonl(path / "episodes.jsonl"), sessions, evaluation,
-                  label=config_label(settings) if settings else path.name,
-                  seed=settings.get("learner", {}).get("seed", 0),
-                  preset=sessions[0].get("preset", "?") if sessions else "?",
+                  label=config_label(settings, preset) if settings else path.name,
+                  seed=settings.get("learner", {}).get("seed", 0), preset=preset,
                   changes=changes(settings, defaults()) if settings else {})
         # Training time is the sum of the log windows: the gaps between resumed sessions,
         # when nothing ran, do not count.

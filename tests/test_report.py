@@ -126,6 +126,11 @@ def test_ablations_beside_the_best_configuration_at_equal_training_time(tmp_path
     assert ("score after 0.8 min of training: 84 against 62 ± 0: samples_per_insert=4.0 is "
             "higher, but one seed") in section
     assert "paper-0" not in section and "dqn" not in section.replace("ddqn", "")
+    # An ablation back at the paper's value still names it (against its own preset's).
+    labels = [line.split("|")[1].strip() for line in md.split("## Table 1")[1].split("\n## ")[0]
+              .splitlines() if line.startswith("| ddqn")]
+    assert any("n_actions=2" in label for label in labels), labels
+    assert any("n_actions=3" in label for label in labels), labels
 
 
 def test_the_goal_per_seed_of_the_best_configuration_and_over_its_seeds(tmp_path):
