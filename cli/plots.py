@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runs import Run
+from .runs import Run, seed_std
 
 GRID = 200  # points of a curve averaged over seeds
 
@@ -104,8 +104,8 @@ def budget_bars(groups: dict[str, list[Run]], path: Path) -> float:
             s.append(r.scores()[within].max() if within.any() else 0)
             t.append(np.interp(budget, r.wall, r.column("env_steps")))
         labels.append(label)
-        scores.append((np.mean(s), np.std(s)))
-        steps.append((np.mean(t), np.std(t)))
+        scores.append((np.mean(s), seed_std(s)))
+        steps.append((np.mean(t), seed_std(t)))
     fig, axes = plt.subplots(1, 2, figsize=(13, 0.6 * len(labels) + 2))
     y = np.arange(len(labels))
     for ax, values, what in ((axes[0], scores, "max score"), (axes[1], steps, "env steps")):

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .presets import DEFAULT
-from .runs import Run, defaults, group
+from .runs import Run, defaults, group, seed_std
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
 PAPER_DDQN = {"timesteps": 260_861, "max score": 2_800}
@@ -44,7 +44,7 @@ def _spread(values, digits: int = 0) -> str:
     if not len(v):
         return "-"
     fmt = f"{{:,.{digits}f}}"
-    return fmt.format(v.mean()) if len(v) == 1 else f"{fmt.format(v.mean())} ± {fmt.format(v.std())}"
+    return fmt.format(v.mean()) if len(v) == 1 else f"{fmt.format(v.mean())} ± {fmt.format(seed_std(v))}"
 
 
 def _seeds(n: int) -> str:
@@ -214,7 +214,7 @@ def _verdict(a: np.ndarray, b: np.ndarray, other: str) -> str:
     if min(len(a), len(b)) < 2:  # one seed has no spread: nothing to judge by
         return (f"{other} is {higher}, but one seed has no spread to judge the difference by: "
                 f"undecided until each has 2 seeds or more")
-    if abs(a.mean() - b.mean()) > a.std() + b.std():
+    if abs(a.mean() - b.mean()) > seed_std(a) + seed_std(b):
         return f"{other} is {higher}, by more than the seeds' spread"
     return (f"the difference is within the seeds' spread: not distinguishable with "
             f"{min(len(a), len(b))} seeds")
@@ -325,7 +325,7 @@ def write_report(runs: list[Run], out: Path) -> Path:
         f"{', '.join(f'`{r.name}`' for r in runs)}. Every figure here comes from their "
         "`metrics.jsonl`, `episodes.jsonl`, `run.json` and `eval.json`; scores are the game's "
         "own. Configurations are named by their algorithm and every setting that differs from "
-        "the paper's hyperparameters; `±` is the standard deviation over seeds.",
+        "the paper's hyperparameters; `±` is the sample standard deviation over seeds (n - 1).",
         "## Table 1: the paper's, with ours",
         "The paper's (about 8 hours per algorithm, real-time game):", PAPER_TABLE_1,
         "Ours (timesteps to max score: env steps when the best training episode ended):",

@@ -38,6 +38,13 @@ def changes(settings: dict, reference: dict) -> dict:
             if name not in NOT_CONFIG and reference.get(name) != value}
 
 
+def seed_std(values) -> float:
+    """The sample standard deviation over seeds (n - 1 below the line, so that the spread of
+    two or three seeds is not understated); 0 for a single value."""
+    v = np.asarray(values, float)
+    return float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
 def defaults() -> dict:
     """Every service's own defaults: the best configuration (the ``best`` preset)."""
     return {f: v for name in ("replay", "learner", "actor") for f, v in _defaults(name).items()}

@@ -71,15 +71,15 @@ def test_report_from_run_folders(tmp_path):
     table = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
              for line in md.splitlines() if line.startswith("| ") and "configuration" not in line}
     # dqn: max scores 900 and 1100 at episode 20 (env steps 250 * 21), evals 500 and 700.
-    assert table["dqn"][:5] == ["2", "paper", "5,250 ± 0", "1,000 ± 100", "40 ± 0"]
-    assert table["dqn"][8:11] == ["600 ± 100", "10 ± 0", "710"]
+    assert table["dqn"][:5] == ["2", "paper", "5,250 ± 0", "1,000 ± 141", "40 ± 0"]
+    assert table["dqn"][8:11] == ["600 ± 141", "10 ± 0", "710"]
     assert table["ddqn"][:2] == ["2", "paper"]
     best = next(label for label in table if label.startswith("ddqn, ") and "n_step=5" in label)
     assert table[best][3] == "9,000" and table[best][1] == "best"
     assert table["esarsa"][4] == "30" and table["esarsa"][8] == "-"
     # The paper's comparison, answered from the seeds' spread.
-    assert re.search(r"DDQN beats DQN\?\*\* greedy evaluation mean: dqn 600 ± 100 \(2 seeds\), "
-                     r"ddqn 2,100 ± 100 \(2 seeds\): ddqn is higher, by more than the seeds' spread", md)
+    assert re.search(r"DDQN beats DQN\?\*\* greedy evaluation mean: dqn 600 ± 141 \(2 seeds\), "
+                     r"ddqn 2,100 ± 141 \(2 seeds\): ddqn is higher, by more than the seeds' spread", md)
     assert "Expected SARSA lags DQN?** best training score" in md
     # Each run names the code it ran.
     assert "| dqn-0 | dqn | 0 | abc | 10,000 | 1.7 |" in md
@@ -110,18 +110,18 @@ def test_ablations_beside_the_best_configuration_at_equal_training_time(tmp_path
     section = md.split("## Ablations of the best configuration")[1].split("\n## ")[0]
     # Each setting changed alone, in a table of its own beside the best configuration's runs;
     # 10 windows of 10 s each: 100 s of training, 10,000 env steps.
-    assert ("| n_actions=3 (the best configuration) | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 9,250 ± 250 | "
-            "5,100 ± 100 | 10 ± 0 | 5,210 | 0 of 4 | 10,000 ± 0 |") in section
-    assert "| n_actions=2 | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 4,100 ± 100 | 3,200 ± 200 |" in section
-    assert ("- **n_actions=2** against the best configuration, greedy evaluation mean: 3,200 ± 200 "
-            "against 5,100 ± 100: n_actions=2 is lower, by more than the seeds' spread.") in section
+    assert ("| n_actions=3 (the best configuration) | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 9,250 ± 354 | "
+            "5,100 ± 141 | 10 ± 0 | 5,210 | 0 of 4 | 10,000 ± 0 |") in section
+    assert "| n_actions=2 | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 4,100 ± 141 | 3,200 ± 283 |" in section
+    assert ("- **n_actions=2** against the best configuration, greedy evaluation mean: 3,200 ± 283 "
+            "against 5,100 ± 141: n_actions=2 is lower, by more than the seeds' spread.") in section
     # The replay ratio's run trained 50 s: the best's runs are read after 50 s too (5,000 env
     # steps; episodes 0-16 of 40 had arrived, the last 10 scored 57-66).
     assert "env steps after 0.8 min | score after 0.8 min (last 10 episodes) |" in section
     assert ("| samples_per_insert=2.0 (the best configuration) | 2 | 10,000 ± 0 | 1.7 ± 0.0 | "
-            "9,250 ± 250 | 5,100 ± 100 | 10 ± 0 | 5,210 | 0 of 4 | 5,000 ± 0 | 62 ± 0 |") in section
+            "9,250 ± 354 | 5,100 ± 141 | 10 ± 0 | 5,210 | 0 of 4 | 5,000 ± 0 | 62 ± 0 |") in section
     assert ("samples_per_insert=4.0** against the best configuration, greedy evaluation mean: "
-            "5,100 against 5,100 ± 100: samples_per_insert=4.0 is equal, but one seed has no spread "
+            "5,100 against 5,100 ± 141: samples_per_insert=4.0 is equal, but one seed has no spread "
             "to judge the difference by: undecided until each has 2 seeds or more.") in section
     assert ("score after 0.8 min of training: 84 against 62 ± 0: samples_per_insert=4.0 is "
             "higher, but one seed") in section
@@ -146,7 +146,7 @@ def test_the_goal_per_seed_of_the_best_configuration_and_over_its_seeds(tmp_path
     assert "| best-0 | 0 | 1.7 | 38,000 | 37,990 | 38,010 | 2 of 2 | reached |" in section
     assert "| best-1 | 1 | 1.7 | 8,000 | 7,990 | 8,010 | 0 of 2 | short by 2,000 |" in section
     assert "two-0" not in section and "paper-0" not in section
-    assert ("Over 2 seeds: a greedy mean of 23,000 ± 15,000, reached; the weakest seed's 8,000, "
+    assert ("Over 2 seeds: a greedy mean of 23,000 ± 21,213, reached; the weakest seed's 8,000, "
             "short by 2,000.") in section
     assert "their mean is a lower bound" in section
 
@@ -171,7 +171,7 @@ def test_the_readme_table_is_rewritten_from_the_runs(tmp_path, capsys):
     assert main([str(tmp_path), "--out", str(tmp_path / "results"), "--readme", str(readme)]) == 0
     text = readme.read_text()
     assert "stale" not in text and text.endswith("<!-- /results -->\n\nafter\n")
-    assert "| dqn | paper | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 1,000 ± 100 | 600 ± 100, 710, 0 of 4 |" in text
+    assert "| dqn | paper | 2 | 10,000 ± 0 | 1.7 ± 0.0 | 1,000 ± 141 | 600 ± 141, 710, 0 of 4 |" in text
     # A file without the block is refused, and keeps what it says.
     readme.write_text("no block\n")
     assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results"),
