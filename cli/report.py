@@ -325,7 +325,8 @@ def write_report(runs: list[Run], out: Path) -> Path:
         f"{', '.join(f'`{r.name}`' for r in runs)}. Every figure here comes from their "
         "`metrics.jsonl`, `episodes.jsonl`, `run.json` and `eval.json`; scores are the game's "
         "own. Configurations are named by their algorithm and every setting that differs from "
-        "the paper's hyperparameters or from their own preset's; `±` is the sample standard deviation over seeds (n - 1).",
+        "the paper's hyperparameters or from their own preset's; `±` is the sample standard "
+        "deviation over seeds (n - 1).",
         "## Table 1: the paper's, with ours",
         "The paper's (about 8 hours per algorithm, real-time game):", PAPER_TABLE_1,
         "Ours (timesteps to max score: env steps when the best training episode ended):",
