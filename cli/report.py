@@ -230,7 +230,7 @@ def _at(run: Run, t: float) -> tuple[float, float]:
 def ablations(runs: list[Run]) -> str:
     """The best configuration against its ablations: runs of the default preset that change
     one setting, beside the best configuration's own runs, over the whole run and after the
-    same training time (the shortest run's)."""
+    same training time (the shortest run's), with each side's budgets."""
     best = [r for r in runs if r.preset == DEFAULT and not r.changes]
     changed: dict[str, dict] = {}
     for r in runs:
@@ -261,7 +261,10 @@ def ablations(runs: list[Run]) -> str:
                         f"{' | '.join(ev.values()) if ev else '- | - | - | -'} | "
                         f"{_spread([a[0] for a in at[label]])} | "
                         f"{_spread([a[1] for a in at[label]])} |")
-        lines = ["\n".join(rows)]
+        budgets = "; ".join(f"{label}: " + ", ".join(f"{b} ({n} run{'s' * (n > 1)})" for b, n in
+                                                    Counter(r.budget() for r in rs).items())
+                            for label, rs in sides)
+        lines = ["\n".join(rows), f"Budgets, from each run's command: {budgets}."]
         base_label = sides[0][0]
         for label, _ in sides[1:]:
             for what, a, b in (

@@ -7,6 +7,7 @@ machine and settings) and, once evaluated, ``eval.json`` (``dino eval --out``).
 from __future__ import annotations
 
 import json
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +23,8 @@ NOT_CONFIG = {"router", "credentials", "run", "runs_dir", "resume", "seed", "id"
               "snapshot_interval_s", "stats_interval_s", "total_env_steps", "prefetch",
               "batches_per_request", "transport", "max_steps"}
 EVAL_FILE = "eval.json"
+# dino up's flags that end a run by themselves, and how a budget reads.
+BUDGET_FLAGS = {"--total-env-steps": "{:,} env steps", "--duration-s": "{:,} s"}
 
 
 def _jsonl(path: Path) -> list[dict]:
@@ -126,6 +129,19 @@ class Run:
         s = self.scores()
         n = len(s) // size
         return s[:n * size].reshape(n, size).mean(axis=1) if n else np.zeros(0)
+
+    def budget(self) -> str:
+        """The budget each session's command gave it (``BUDGET_FLAGS``), sessions in turn;
+        "none" for a session stopped by hand."""
+        told = []
+        for session in self.sessions:
+            # --flag VALUE and --flag=VALUE alike
+            args = [part for arg in shlex.split(session.get("command", ""))
+                    for part in (arg.split("=", 1) if arg.startswith("--") else [arg])]
+            flags = [fmt.format(int(float(args[i + 1]))) for i, a in enumerate(args[:-1])
+                     for flag, fmt in BUDGET_FLAGS.items() if a == flag]
+            told.append(" and ".join(flags) or "none")
+        return ", then ".join(told) or "unknown"
 
     def best_episode(self) -> dict | None:
         return max(self.episodes, key=lambda e: e["score"]) if self.episodes else None

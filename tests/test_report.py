@@ -20,7 +20,7 @@ def _settings(preset: str, algo: str, seed: int, replay=None, **learner) -> dict
 
 
 def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, windows=10,
-         preset=None, replay=None, capped=0, **learner):
+         preset=None, replay=None, capped=0, budget="", **learner):
     """A run of ``windows`` log windows of 10 s, ``n_episodes`` episodes, its best one known."""
     d = root / name
     d.mkdir()
@@ -37,7 +37,7 @@ def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, wind
     (d / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in episodes))
     preset = preset or ("paper" if not learner else "best")
     (d / "run.json").write_text(json.dumps({"sessions": [{
-        "command": f"dino up --algo {algo} --seed {seed}", "preset": preset, "git_commit": "abc",
+        "command": f"dino up --algo {algo} --seed {seed} {budget}".strip(), "preset": preset, "git_commit": "abc",
         "machine": {"cpu": "test"}, "started": "2026-12-16",
         "settings": _settings(preset, algo, seed, replay, **learner)}]}))
     if eval_mean is not None:
@@ -100,10 +100,12 @@ def test_one_seed_each_decides_nothing(tmp_path):
 def test_ablations_beside_the_best_configuration_at_equal_training_time(tmp_path):
     runs = [_run(tmp_path, "best-0", "ddqn", 0, 9000, eval_mean=5000, preset="best"),
             _run(tmp_path, "best-1", "ddqn", 1, 9500, eval_mean=5200, preset="best"),
-            _run(tmp_path, "two-0", "ddqn", 0, 4000, eval_mean=3000, n_actions=2),
-            _run(tmp_path, "two-1", "ddqn", 1, 4200, eval_mean=3400, n_actions=2),
+            _run(tmp_path, "two-0", "ddqn", 0, 4000, eval_mean=3000, n_actions=2,
+                 budget="--total-env-steps 10000"),
+            _run(tmp_path, "two-1", "ddqn", 1, 4200, eval_mean=3400, n_actions=2,
+                 budget="--total-env-steps 10000"),
             _run(tmp_path, "spi4-0", "ddqn", 0, 8000, eval_mean=5100, windows=5,
-                 preset="best", replay={"samples_per_insert": 4.0}),
+                 preset="best", replay={"samples_per_insert": 4.0}, budget="--duration-s=50"),
             _run(tmp_path, "paper-0", "dqn", 0, 900, eval_mean=500)]
     assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results")]) == 0
     md = (tmp_path / "results.md").read_text()
@@ -125,6 +127,10 @@ def test_ablations_beside_the_best_configuration_at_equal_training_time(tmp_path
             "to judge the difference by: undecided until each has 2 seeds or more.") in section
     assert ("score after 0.8 min of training: 84 against 62 ± 0: samples_per_insert=4.0 is "
             "higher, but one seed") in section
+    # Each side's budget, read from its runs' commands (the best's runs were given none).
+    assert ("Budgets, from each run's command: n_actions=3 (the best configuration): none (2 "
+            "runs); n_actions=2: 10,000 env steps (2 runs).") in section
+    assert "samples_per_insert=4.0: 50 s (1 run)." in section
     assert "paper-0" not in section and "dqn" not in section.replace("ddqn", "")
     # An ablation back at the paper's value still names it (against its own preset's).
     labels = [line.split("|")[1].strip() for line in md.split("## Table 1")[1].split("\n## ")[0]
