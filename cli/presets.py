@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 
+from .settings import flag_value
+
 DEFAULT = "best"
 
 PRESETS: dict[str, dict] = {
@@ -29,9 +31,5 @@ PRESETS: dict[str, dict] = {
 
 def preset_name(argv: list[str]) -> str:
     """The preset asked for by ``--preset NAME`` (or ``--preset=NAME``), else DINO_PRESET."""
-    for i, arg in enumerate(argv):
-        if arg == "--preset" and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith("--preset="):
-            return arg.split("=", 1)[1]
-    return os.environ.get("DINO_PRESET", DEFAULT)
+    name = flag_value(argv, "--preset")
+    return os.environ.get("DINO_PRESET", DEFAULT) if name is None else name

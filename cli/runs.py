@@ -15,6 +15,7 @@ import numpy as np
 
 from .presets import PRESETS
 from .services import SERVICES
+from .settings import flag_value
 
 # Settings that say how a run was carried out, not what was trained: they do not name a
 # configuration.
@@ -135,11 +136,9 @@ class Run:
         "none" for a session stopped by hand."""
         told = []
         for session in self.sessions:
-            # --flag VALUE and --flag=VALUE alike
-            args = [part for arg in shlex.split(session.get("command", ""))
-                    for part in (arg.split("=", 1) if arg.startswith("--") else [arg])]
-            flags = [fmt.format(int(float(args[i + 1]))) for i, a in enumerate(args[:-1])
-                     for flag, fmt in BUDGET_FLAGS.items() if a == flag]
+            args = shlex.split(session.get("command", ""))
+            flags = [fmt.format(int(float(value))) for flag, fmt in BUDGET_FLAGS.items()
+                     if (value := flag_value(args, flag)) is not None]
             told.append(" and ".join(flags) or "none")
         return ", then ".join(told) or "unknown"
 

@@ -141,3 +141,14 @@ def to_flags(settings) -> list[str]:
         value = getattr(settings, f.name)
         flags += ["--" + f.name.replace("_", "-"), str(value).lower() if isinstance(value, bool) else str(value)]
     return flags
+
+
+def flag_value(argv: list[str], flag: str) -> str | None:
+    """The value ``argv`` gives ``flag`` (``--flag VALUE`` or ``--flag=VALUE``; the first where
+    it is given twice), else None: for reading a flag before, or without, a parser."""
+    for i, arg in enumerate(argv):
+        if arg == flag and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(flag + "="):
+            return arg.split("=", 1)[1]
+    return None
