@@ -6,13 +6,18 @@ solo       N processes at once, each the actor's loop with nothing published: Ch
            0.1 as an actor starts) over the learner's default network (dueling) with its
            initial weights; steps/s summed over the N.
 baseline   the same N loops beside a plain in-process learner loop (random batches from a
-           local replay table, the learner's default network, batch and threads) training
-           flat out: the same work as the distributed system, in one place. Each loop of
-           solo and baseline runs in a session of its own, as each service does.
-processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0), `dino
-           learner` (training) and N `dino actor` processes on this machine; env steps/s
-           from the learner's metrics.jsonl over spans of --seconds, after a warm-up that
-           lasts until the learner trains ("distributed" in the JSON line).
+           full local replay table of TABLE_CAPACITY, the learner's default network, batch
+           and threads) training flat out: the same work as the distributed system, in one
+           place. Each loop of solo and baseline runs in a session of its own, as each
+           service does.
+processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert 0; the
+           baseline table's capacity), `dino learner` (training) and N `dino actor`
+           processes on this machine; env steps/s from the learner's metrics.jsonl over
+           spans of --seconds, after a warm-up that lasts until the learner trains and the
+           replay's ring has been written through once, as the baseline's table was before
+           it was measured ("distributed" in the JSON line). The first write to each page of
+           a ring costs a page fault: while a 50,000 ring filled, inserting a chunk took 2.0
+           ms of the replay's CPU instead of 0.55 (docs/benchmarks.md, "Pipeline").
 no_training  the same, but the replay never serves a batch, so the learner takes no
            gradient step: what publishing, routing and inserting cost the actors alone.
 pinned     baseline and processes, each side held to the same CPUs in both layouts: the
@@ -23,8 +28,9 @@ pinned     baseline and processes, each side held to the same CPUs in both layou
            differently in the two layouts (autogroup shares them by session, and the
            layouts have different sessions), and each ratio alone measures that split as
            much as distribution.
-shipped    the same with the replay's default rate limiter (2 samples per insert), as
-           `dino up` runs: env steps/s, updates/s and the samples per insert achieved.
+shipped    the replay's defaults (the rate limiter at 2 samples per insert; the default
+           capacity, still filling while measured), as `dino up` runs: env steps/s, updates/s
+           and the samples per insert achieved.
 compose    the same stack through docker compose (--scale actor=N), with --compose; the
            images must build (docker/local-context.sh --wheel where no PyTorch index is
            reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
@@ -49,12 +55,16 @@ import time
 from pathlib import Path
 
 from proto.access import USERS, actor_user, ensure_secrets, secrets_dir
+from replay.storage import FrameRing
 
 from .common import emit, free_endpoint, median, spawn, stop
 
 ROOT = Path(__file__).resolve().parent.parent
 EPSILON = 0.1  # the learner's epsilon_start: what actors use at the start of a run
 NEVER = 10**9  # a replay min size no run reaches: no batch is ever served
+# The replay capacity of both layouts' learners: the baseline's table and the distributed
+# replay (small enough to fill in the warm-up).
+TABLE_CAPACITY = 6000
 # The learner's log interval: each window costs it a metrics row, TensorBoard scalars and a
 # heap trim, so no shorter than the spans (10 s by default) need; dino up logs every 10 s.
 LOG_INTERVAL_S = "5"
@@ -125,7 +135,7 @@ def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None
     from .common import random_table
 
     settings = LearnerSettings(device="cpu")
-    table = random_table(6000, 6000 // 32)
+    table = random_table(TABLE_CAPACITY, FrameRing.slots_for(TABLE_CAPACITY) // 32 + 1)
     torch.set_num_threads(settings.torch_threads)
     trainer, rng = Trainer(settings), np.random.default_rng(0)
     for r in range(rounds):
@@ -194,13 +204,15 @@ class MetricsTail:
 
 
 def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-            alive=lambda: True, training: bool = True) -> tuple[list[float], ...]:
+            alive=lambda: True, training: bool = True,
+            fill: int = 0) -> tuple[list[float], ...]:
     """Env steps/s, the learner's updates/s, samples per insert and the share of the time
     the learner waited for batches, over ``rounds`` consecutive spans of ``seconds``, from
     the metrics rows ``rows()`` returns.
 
-    The first span starts once ``n`` actors are alive, steps grow and (``training``) the
-    learner trains or ``warmup_timeout_s`` has passed; rows carry the learner's own clock.
+    The first span starts once ``n`` actors are alive, steps grow, the replay has inserted
+    ``fill`` transitions and (``training``) the learner trains, or ``warmup_timeout_s`` has
+    passed; rows carry the learner's own clock.
     """
     deadline = time.monotonic() + warmup_timeout_s
     start = None
@@ -208,7 +220,9 @@ def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         if not alive():
             raise RuntimeError("a service of the stack exited during warm-up")
         up = [r for r in rows() if r.get("actors_alive") == n and r.get("env_steps", 0) > 0]
-        if up and (not training or up[-1].get("updates", 0) > 0 or time.monotonic() > deadline):
+        ready = up and (not training or up[-1].get("updates", 0) > 0) \
+            and up[-1].get("transitions", 0) >= fill
+        if up and (ready or time.monotonic() > deadline):
             start = up[-1]
         elif time.monotonic() > deadline + 120:
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {rows()[-2:]}")
@@ -240,18 +254,22 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
     ``training=False``: the replay never holds enough to serve a batch (its min size is out of reach), so the
     learner takes no gradient step: the pipeline's cost alone. ``shipped``: the replay's
     default rate limiter, as `dino up` runs it (else off, the learner free-running).
-    ``pinned``: the learner and the actors on the CPUs of role_cpus."""
+    ``pinned``: the learner and the actors on the CPUs of role_cpus. Not shipped, the
+    replay keeps the baseline table's capacity, and the spans start once its ring is full."""
     cpus = role_cpus(pinned)
     router, run = free_endpoint(), f"bench-pipeline-{n}"
     with tempfile.TemporaryDirectory(prefix="dino-bench-") as runs:
         common = ["--router", router, "--run", run]
         idle = [] if training else ["--min-size", str(NEVER)]
-        limiter = [] if shipped else ["--samples-per-insert", "0"]
+        # Frames are written to every slot once: transitions are fewer than frames.
+        fill = 0 if shipped else FrameRing.slots_for(TABLE_CAPACITY)
+        replay_flags = [] if shipped else ["--samples-per-insert", "0",
+                                           "--capacity", str(TABLE_CAPACITY)]
         # Authenticated, with the router's access control, as dino up runs them.
         secrets = secrets_dir(runs, run)
         ensure_secrets(secrets, [f"bench-{i}" for i in range(n)])
         procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
-                 spawn("replay", *common, "--runs-dir", runs, *limiter,
+                 spawn("replay", *common, "--runs-dir", runs, *replay_flags,
                        "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay")),
                  spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", LOG_INTERVAL_S,
                        "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
@@ -261,7 +279,8 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         metrics = Path(runs) / run / "metrics.jsonl"
         try:
             return measure(MetricsTail(metrics), n, rounds, seconds, warmup_timeout_s,
-                           alive=lambda: all(p.poll() is None for p in procs), training=training)
+                           alive=lambda: all(p.poll() is None for p in procs), training=training,
+                           fill=fill)
         finally:
             stop(*reversed(procs))
 

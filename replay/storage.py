@@ -27,12 +27,10 @@ class FrameRing:
               "_epsilons")
 
     def __init__(self, capacity: int, headroom: int | None = None) -> None:
-        if headroom is None:
-            headroom = capacity // 32 + 64
-        if capacity < 1 or headroom < 0:
+        if capacity < 1 or (headroom is not None and headroom < 0):
             raise ValueError(f"capacity {capacity}, headroom {headroom}")
         self._capacity = capacity
-        self.slots = slots = capacity + headroom
+        self.slots = slots = self.slots_for(capacity, headroom)
         self._frames = np.zeros((slots, FRAME_H, FRAME_W), np.uint8)
         self._stack = np.zeros((slots, STACK), np.int64)
         self._need = np.full(slots, -1, np.int64)  # -1: not a transition
@@ -47,6 +45,12 @@ class FrameRing:
         self._last: dict[str, int] = {}  # actor -> wid of its newest frame
         self._size: int | None = 0  # cached until the next add
         self.listener = None
+
+    @staticmethod
+    def slots_for(capacity: int, headroom: int | None = None) -> int:
+        """Frame slots of a ring that keeps ``capacity`` transitions: headroom holds the
+        frames that are no transition (each episode's reset frame)."""
+        return capacity + (capacity // 32 + 64 if headroom is None else headroom)
 
     @property
     def capacity(self) -> int:

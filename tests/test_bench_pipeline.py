@@ -1,0 +1,53 @@
+"""dino bench pipeline's spans: counters over the learner's metrics rows, after a warm-up
+that waits for the replay's ring to fill (pure logic: synthetic rows, no service)."""
+from bench.common import random_table
+from bench.pipeline import TABLE_CAPACITY, FrameRing, measure
+
+FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
+
+
+def _rows(n_rows: int = 30) -> list[dict]:
+    """One row a second: 2 actors alive from row 1, the learner training from row 3, the
+    replay's inserted transitions reaching 1,000 at row FILLED_AT; 100 env steps a second
+    before it, 400 after, so that a span's rate tells where it started."""
+    rows, steps = [], 0
+    for i in range(n_rows):
+        steps += 100 if i <= FILLED_AT else 400
+        rows.append({"time": 100.0 + i, "actors_alive": 2 if i else 0, "env_steps": steps,
+                     "updates": max(0, 20 * (i - 2)), "transitions": 1000 * i // FILLED_AT,
+                     "replay_sampled": max(0, 640 * (i - 2)), "batch_wait_s": 0.05 * i})
+    return rows
+
+
+def _growing(rows: list[dict]):
+    """rows() as a live metrics file: one more row each time it is read."""
+    shown = [0]
+
+    def read() -> list[dict]:
+        shown[0] = min(len(rows), shown[0] + 1)
+        return rows[:shown[0]]
+
+    return read
+
+
+def test_spans_start_once_the_replay_has_inserted_the_fill():
+    rates, updates, ratios, waits = measure(_growing(_rows()), 2, rounds=2, seconds=2.0,
+                                            warmup_timeout_s=60, fill=1000)
+    # From row 6 (not row 3, where the learner first trained): rows 6-8 and 8-10.
+    assert rates == [400.0, 400.0]
+    assert updates == [20.0, 20.0]
+    assert ratios == [1280 / 333, 1280 / 333]  # sampled over inserted, per span
+    assert [round(w, 6) for w in waits] == [0.05, 0.05]
+
+
+def test_without_a_fill_the_spans_start_when_the_learner_trains():
+    rates, updates, _, _ = measure(_growing(_rows()), 2, rounds=1, seconds=1.0,
+                                   warmup_timeout_s=60)
+    assert rates == [100.0] and updates == [20.0]  # rows 3-4, the ring still filling
+
+
+def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_it():
+    table = random_table(TABLE_CAPACITY, FrameRing.slots_for(TABLE_CAPACITY) // 32 + 1)
+    assert table.ring.next_wid >= table.ring.slots == FrameRing.slots_for(TABLE_CAPACITY)
+    # Full: what it holds short of its capacity are the episodes' reset frames.
+    assert table.size >= 0.99 * TABLE_CAPACITY
