@@ -1,5 +1,9 @@
 """Trainer.step, the learner's real training step, on a hand-built batch with known values:
 n-step sums, s' taken from the frame chain, gamma ** steps, importance weights."""
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -83,3 +87,19 @@ def test_a_request_of_several_batches_is_split_into_batches_of_the_batch_size():
     # Never more than a request may ask for (MAX_BATCH transitions), and at least one batch.
     assert batches_per_request(LearnerSettings(batch_size=200, batches_per_request=4)) == 2
     assert batches_per_request(LearnerSettings(batch_size=512, batches_per_request=4)) == 1
+
+
+def test_a_trainer_has_subnormal_floats_flushed_to_zero():
+    # In a fresh process: the flag is per thread, and this one's other tests set it already.
+    code = """
+import torch
+from learner.settings import LearnerSettings
+from learner.trainer import Trainer
+tiny = torch.tensor([1e-39])  # subnormal in float32
+before = (tiny * 1.0).item()
+Trainer(LearnerSettings(device="cpu"))
+print(before != 0.0, (tiny * 1.0).item() == 0.0, (torch.tensor([1e-39]) * 1.0).item() == 0.0)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parent.parent, timeout=120)
+    assert out.stdout.split() == ["True", "True", "True"], out.stderr[-2000:]
