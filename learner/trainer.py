@@ -24,7 +24,7 @@ class Trainer:
 
     def __init__(self, settings: LearnerSettings, network: nn.Module | None = None) -> None:
         # Subnormal floats (below 1.2e-38) as zero, as TensorFlow has them on CPUs: trained on
-        # the game's frames, the network's steps met enough of them to take 8-10 % longer
+        # the game's frames, the network's steps met enough of them to take 8-11 % longer
         # (docs/benchmarks.md, "Learner"). It holds for this thread and the threads it starts.
         torch.set_flush_denormal(True)
         torch.manual_seed(settings.seed)
