@@ -20,11 +20,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from cli.settings import to_flags
 from learner.settings import LearnerSettings, resolve_device
-from learner.trainer import Trainer
+from learner.trainer import Trainer, configure_torch
 
 from .common import (cpu_s, emit, fill_replay, free_endpoint, median, random_table, spawn,
                      stop)
@@ -32,7 +31,7 @@ from .common import (cpu_s, emit, fill_replay, free_endpoint, median, random_tab
 
 def plain_updates_per_s(seconds: float, transitions: int, settings: LearnerSettings) -> tuple[float, float]:
     """(updates per wall second, updates per CPU second) of the in-process loop."""
-    torch.set_num_threads(settings.torch_threads)
+    configure_torch(settings)
     table = random_table(transitions + 1000, transitions // 32 + 1)
     trainer = Trainer(settings)
     rng = np.random.default_rng(0)

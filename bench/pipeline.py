@@ -127,16 +127,15 @@ def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None
     """The plain learner loop (bench learner's), training flat out beside the solo actors."""
     _place(cpus)
     import numpy as np
-    import torch
 
     from learner.settings import LearnerSettings
-    from learner.trainer import Trainer
+    from learner.trainer import Trainer, configure_torch
 
     from .common import random_table
 
     settings = LearnerSettings(device="cpu")
     table = random_table(TABLE_CAPACITY, FrameRing.slots_for(TABLE_CAPACITY) // 32 + 1)
-    torch.set_num_threads(settings.torch_threads)
+    configure_torch(settings)
     trainer, rng = Trainer(settings), np.random.default_rng(0)
     for r in range(rounds):
         barrier.wait(timeout=300)

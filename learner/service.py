@@ -8,7 +8,6 @@ import threading
 import time
 from pathlib import Path
 
-import torch
 import zenoh
 
 from proto.keys import Keys
@@ -24,7 +23,7 @@ from . import checkpoint
 from .metrics import MetricsLog
 from .monitor import Monitor
 from .settings import LearnerSettings, epsilon_at
-from .trainer import Trainer
+from .trainer import Trainer, configure_torch
 
 log = logging.getLogger("learner")
 
@@ -141,7 +140,7 @@ class WeightsBroadcaster:
 
 
 def run(settings: LearnerSettings, stop: threading.Event) -> None:
-    torch.set_num_threads(settings.torch_threads)
+    configure_torch(settings)
     keys = Keys(settings.run)
     run_dir = Path(settings.runs_dir) / settings.run
     ckpt_dir = checkpoint.checkpoint_dir(settings.runs_dir, settings.run)

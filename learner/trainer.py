@@ -19,14 +19,19 @@ from .settings import LearnerSettings, resolve_device
 ADAM_KERNEL = {"fused": True, "foreach": None}
 
 
+def configure_torch(settings: LearnerSettings) -> None:
+    """torch's settings for a training process, on the calling thread (and the threads it
+    starts after): ``torch_threads`` CPU threads, and subnormal floats (below 1.2e-38) as
+    zero, as TensorFlow has them on CPUs: trained on the game's frames, the gradient steps
+    met enough of them to take 8-11 % longer (docs/benchmarks.md, "Learner")."""
+    torch.set_num_threads(settings.torch_threads)
+    torch.set_flush_denormal(True)
+
+
 class Trainer:
     """One gradient step per batch, by the rule, loss and clipping of the settings."""
 
     def __init__(self, settings: LearnerSettings, network: nn.Module | None = None) -> None:
-        # Subnormal floats (below 1.2e-38) as zero, as TensorFlow has them on CPUs: trained on
-        # the game's frames, the network's steps met enough of them to take 8-11 % longer
-        # (docs/benchmarks.md, "Learner"). It holds for this thread and the threads it starts.
-        torch.set_flush_denormal(True)
         torch.manual_seed(settings.seed)
         self.settings = settings
         self.device = torch.device(resolve_device(settings.device))

@@ -89,17 +89,22 @@ def test_a_request_of_several_batches_is_split_into_batches_of_the_batch_size():
     assert batches_per_request(LearnerSettings(batch_size=512, batches_per_request=4)) == 1
 
 
-def test_a_trainer_has_subnormal_floats_flushed_to_zero():
-    # In a fresh process: the flag is per thread, and this one's other tests set it already.
+def test_a_training_process_has_subnormal_floats_flushed_to_zero():
+    # In a process of its own: the flag is the thread's (and then its new threads'), and
+    # would reach every later test of this one (hypothesis refuses to run without subnormals).
     code = """
+import threading
 import torch
 from learner.settings import LearnerSettings
-from learner.trainer import Trainer
+from learner.trainer import configure_torch
 tiny = torch.tensor([1e-39])  # subnormal in float32
 before = (tiny * 1.0).item()
-Trainer(LearnerSettings(device="cpu"))
-print(before != 0.0, (tiny * 1.0).item() == 0.0, (torch.tensor([1e-39]) * 1.0).item() == 0.0)
+configure_torch(LearnerSettings(device="cpu"))
+seen = []
+t = threading.Thread(target=lambda: seen.append((tiny * 1.0).item() == 0.0))
+t.start(); t.join()
+print(before != 0.0, (tiny * 1.0).item() == 0.0, seen == [True], torch.get_num_threads() == 1)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=Path(__file__).resolve().parent.parent, timeout=120)
-    assert out.stdout.split() == ["True", "True", "True"], out.stderr[-2000:]
+    assert out.stdout.split() == ["True"] * 4, out.stderr[-2000:]
