@@ -123,6 +123,14 @@ def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results)
         env.close()
 
 
+def baseline_table():
+    """The baseline learner's Table: TABLE_CAPACITY, every slot of its ring written once (what
+    the distributed replay's ``fill`` waits for)."""
+    from .common import random_table
+
+    return random_table(TABLE_CAPACITY, -(-FrameRing.slots_for(TABLE_CAPACITY) // 32))
+
+
 def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None:
     """The plain learner loop (bench learner's), training flat out beside the solo actors."""
     _place(cpus)
@@ -131,10 +139,8 @@ def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None
     from learner.settings import LearnerSettings
     from learner.trainer import Trainer, configure_torch
 
-    from .common import random_table
-
     settings = LearnerSettings(device="cpu")
-    table = random_table(TABLE_CAPACITY, FrameRing.slots_for(TABLE_CAPACITY) // 32 + 1)
+    table = baseline_table()
     configure_torch(settings)
     trainer, rng = Trainer(settings), np.random.default_rng(0)
     for r in range(rounds):

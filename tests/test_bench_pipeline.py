@@ -1,7 +1,7 @@
 """dino bench pipeline's spans: counters over the learner's metrics rows, after a warm-up
 that waits for the replay's ring to fill (pure logic: synthetic rows, no service)."""
-from bench.common import random_table
-from bench.pipeline import TABLE_CAPACITY, FrameRing, measure
+from bench.pipeline import TABLE_CAPACITY, baseline_table, measure
+from replay.storage import FrameRing
 
 FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
 
@@ -47,7 +47,7 @@ def test_without_a_fill_the_spans_start_when_the_learner_trains():
 
 
 def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_it():
-    table = random_table(TABLE_CAPACITY, FrameRing.slots_for(TABLE_CAPACITY) // 32 + 1)
+    table = baseline_table()
     assert table.ring.next_wid >= table.ring.slots == FrameRing.slots_for(TABLE_CAPACITY)
     # Full: what it holds short of its capacity are the episodes' reset frames.
     assert table.size >= 0.99 * TABLE_CAPACITY
