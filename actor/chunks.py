@@ -27,10 +27,6 @@ class _Chunk:
         self.epsilons = np.zeros(capacity, np.float32)
         self.n = 0
 
-    def matching(self) -> bool:
-        """Whether a subscriber (the replay) is there to receive the chunks."""
-        return self._pub.matching_status.matching
-
     def add(self, frame, first, action, reward, terminal, epsilon) -> None:
         i = self.n
         self.frames[i], self.first[i], self.actions[i] = frame, first, action
@@ -125,6 +121,10 @@ class ChunkStream:
         self.sent = 0  # frames published
         if credit is not None:
             credit.ask(chunk_steps)
+
+    def matching(self) -> bool:
+        """Whether a subscriber (the replay) is there to receive the chunks."""
+        return self._pub.matching_status.matching
 
     def add(self, frame, first, action, reward, terminal, epsilon) -> None:
         self._chunk.add(frame, first, action, reward, terminal, epsilon)

@@ -2,13 +2,15 @@
 import threading
 import time
 
+import numpy as np
 import pytest
 
-from actor.chunks import InsertCredit
+from actor.chunks import ChunkStream, InsertCredit
 from bench.common import random_chunks
 from conftest import dino, wait_for
 from proto.keys import Keys
-from proto.messages import CreditRequest, SampleRequest, encode
+from proto.messages import (FRAME_H, FRAME_W, CreditRequest, SampleRequest, TransitionChunk,
+                            decode, encode)
 from proto.transport import open_client
 from replay.service import Replay, ReplaySettings, _queryable
 
@@ -85,3 +87,23 @@ def test_without_a_replay_the_wait_ends_with_stop(sessions):
     started = time.monotonic()
     credit.wait(32, stop)
     assert 0.45 <= time.monotonic() - started < 5
+
+
+def test_a_chunk_stream_sees_its_subscriber_and_publishes_in_order(sessions):
+    replay_side, actor_side = sessions
+    keys = Keys("stream")
+    stream = ChunkStream(actor_side, keys, "a-0", 4, lambda: 7, None, threading.Event())
+    assert not stream.matching(), "no replay yet"
+    got: list[TransitionChunk] = []
+    replay_side.declare_subscriber(keys.all_transitions,
+                                   lambda sample: got.append(decode(sample.payload, TransitionChunk)))
+    assert wait_for(stream.matching, 5, 0.01), "the replay's subscriber is seen"
+    frame = np.zeros((FRAME_H, FRAME_W), np.uint8)
+    for step in range(10):
+        stream.add(frame + step, int(step == 0), 1, 0.5, 0, 0.1)
+    stream.close()
+    assert wait_for(lambda: len(got) == 3, 5, 0.01)
+    assert [(c.actor, c.seq, len(c.first), c.policy_version) for c in got] == [
+        ("a-0", 0, 4, 7), ("a-0", 1, 4, 7), ("a-0", 2, 2, 7)]
+    assert [int(c.frames[0, 0, 0]) for c in got] == [0, 4, 8]
+    assert stream.sent == 10
