@@ -120,6 +120,7 @@ services:
       - DINO_RESUME=${DINO_RESUME:-auto}
       - DINO_DEVICE
       - DINO_TORCH_THREADS
+      - DINO_SHM_MB
       - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
     volumes:
@@ -147,6 +148,7 @@ services:
       - DINO_CHUNK_STEPS
       - DINO_EPSILON
       - DINO_TRANSPORT
+      - DINO_SHM_MB
       - DINO_SEED
       - DINO_ROUTER_TIMEOUT_S
     healthcheck:

@@ -94,7 +94,8 @@ def run(settings: ActorSettings, stop: threading.Event) -> None:
                         max_steps=settings.max_steps or None, transport=settings.transport)
     try:
         env.browser  # launch now: a missing browser fails before anything is published
-        with open_client(settings.router, credentials=settings.credentials) as session:
+        with open_client(settings.router, credentials=settings.credentials,
+                         shm_pool=settings.shm_mb << 20) as session:
             _play(settings, actor_id, keys, seed, env, policy, session, stop)
     finally:
         env.close()

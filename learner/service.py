@@ -148,7 +148,8 @@ def run(settings: LearnerSettings, stop: threading.Event) -> None:
     resume = resumes(settings.resume, checkpoint.exists(ckpt_dir))
     restored = checkpoint.load(ckpt_dir, trainer) if resume else {}
     monitor = Monitor(restored.get("fleet"))
-    with open_client(settings.router, credentials=settings.credentials) as session:
+    with open_client(settings.router, credentials=settings.credentials,
+                     shm_pool=settings.shm_mb << 20) as session:
         monitor.attach(session, keys)
         heard = monitor.newest_policy_version(wait_s=3.0)
         published = checkpoint.recorded_version(ckpt_dir)

@@ -37,10 +37,11 @@ def _base_config(mode: str, shm_pool: int = 0) -> zenoh.Config:
     c.insert_json5("scouting/gossip/enabled", "false")
     # Shared memory between the processes of one host: a message sent from a session's pool
     # crosses as a reference that the router forwards without copying it. Every session
-    # reads such messages; only a session given ``shm_pool`` writes them (the replay: its
-    # batches, 1.4 MB each, are the bulk of the traffic). Where the peer cannot map the pool
-    # (another host or container), or a message is larger than the pool, the bytes go over
-    # TCP. Measured: half the CPU per batch of TCP (docs/benchmarks.md, "Replay").
+    # reads such messages; a session given ``shm_pool`` writes its large ones there (the
+    # replay's batches, the actors' chunks, the learner's weights). Where the peer cannot map
+    # the pool (another host or container), or a message is larger than the pool or finds
+    # it full, the bytes go over TCP. Measured: half the CPU per batch of TCP
+    # (docs/benchmarks.md, "Replay").
     c.insert_json5("transport/shared_memory/enabled", "true")
     _insert(c, "transport/shared_memory/transport_optimization", enabled=shm_pool > 0)
     if shm_pool:  # the pool is made on the first large message, which goes over TCP

@@ -96,12 +96,19 @@ def test_a_killed_learner_goes_on_above_every_version_it_published(tmp_path, rou
     replay = dino("replay", *common, "--min-size", "100", "--snapshot-interval-s", "0")
     learner = dino(*learner_args)
     versions: list[int] = []
+    through_shm: list[bool] = []  # each broadcast: a reference to the learner's pool?
+
+    def on_weights(m) -> None:
+        through_shm.append(m.payload.as_shm() is not None)
+        versions.append(decode(m.payload.to_bytes(), Weights).version)
+
     try:
         with SyntheticActor(router_endpoint, run), open_client(router_endpoint) as s:
-            s.declare_subscriber(Keys(run).weights,
-                                 lambda m: versions.append(decode(m.payload.to_bytes(), Weights).version))
+            s.declare_subscriber(Keys(run).weights, on_weights)
             # Past the checkpoint at 40 updates, and 2 or more broadcasts beyond it.
             assert wait_for(lambda: versions and versions[-1] >= 40 // 5 + 3, 120), versions
+            # The first (or first few, on a loaded machine) make the pool, over TCP.
+            assert through_shm[-3:] == [True] * 3, f"weights over TCP: {through_shm}"
             learner.kill()
             learner.communicate()
             before = list(versions)
