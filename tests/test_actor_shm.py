@@ -26,8 +26,12 @@ def test_chunks_cross_to_a_local_replay_through_the_actors_shared_memory(router_
     try:
         with open_client(router_endpoint) as session:
             session.declare_subscriber(keys.all_transitions, on_chunk)
-            assert wait_for(lambda: len(through_shm) >= 6, 90, 0.2), "no chunks arrived"
-            assert through_shm[-4:] == [True] * 4, f"chunks over TCP: {through_shm}"
+            def after_first_through_shm() -> list[bool]:
+                return through_shm[through_shm.index(True):] if True in through_shm else []
+
+            assert wait_for(lambda: len(after_first_through_shm()) >= 5, 90, 0.2), \
+                f"no chunk came through shared memory: {through_shm}"
+            assert all(after_first_through_shm()), f"chunks went back to TCP: {through_shm}"
     finally:
         for proc in (actor, replay, router):
             if proc.poll() is None:

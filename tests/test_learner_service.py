@@ -107,8 +107,10 @@ def test_a_killed_learner_goes_on_above_every_version_it_published(tmp_path, rou
             s.declare_subscriber(Keys(run).weights, on_weights)
             # Past the checkpoint at 40 updates, and 2 or more broadcasts beyond it.
             assert wait_for(lambda: versions and versions[-1] >= 40 // 5 + 3, 120), versions
-            # The first (or first few, on a loaded machine) make the pool, over TCP.
-            assert through_shm[-3:] == [True] * 3, f"weights over TCP: {through_shm}"
+            # The first (or first few, on a loaded machine) make the pool, over TCP; once
+            # broadcasts come through it, they keep coming through it.
+            assert True in through_shm, "no broadcast came through shared memory"
+            assert all(through_shm[through_shm.index(True):]), f"back to TCP: {through_shm}"
             learner.kill()
             learner.communicate()
             before = list(versions)
