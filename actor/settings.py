@@ -33,7 +33,7 @@ class ActorSettings:
     """Truncate episodes after this many steps (0: no cap)."""
     seed: int = -1
     """Seed of the game and of exploration (-1: derived from the actor id)."""
-    shm_mb: Annotated[int, NON_NEGATIVE] = 4
-    """MB of shared memory that chunks to a replay on this host go through, uncopied by the router (0: over TCP like the rest)."""
+    shm_mb: Annotated[int, NON_NEGATIVE] = 8
+    """MB of shared memory that this service's large messages (chunks) go through to clients on its host, uncopied by the router (0: over TCP like the rest)."""
     transport: Transport = "websocket"
     """How steps reach the browser: websocket (DevTools, fast) or selenium (execute_script)."""

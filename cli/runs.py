@@ -22,7 +22,7 @@ from .settings import flag_value
 NOT_CONFIG = {"router", "credentials", "run", "runs_dir", "resume", "seed", "id", "device",
               "torch_threads", "log_interval_s", "checkpoint_every", "checkpoint_interval_s",
               "snapshot_interval_s", "stats_interval_s", "total_env_steps", "prefetch",
-              "batches_per_request", "transport", "max_steps"}
+              "batches_per_request", "transport", "max_steps", "shm_mb"}
 EVAL_FILE = "eval.json"
 # dino up's flags that end a run by themselves, and how a budget reads.
 BUDGET_FLAGS = {"--total-env-steps": "{:,} env steps", "--duration-s": "{:,} s"}

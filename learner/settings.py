@@ -72,8 +72,8 @@ class LearnerSettings:
     """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where to train: auto (a GPU where present, else the CPU), cpu or cuda."""
-    shm_mb: Annotated[int, NON_NEGATIVE] = 16
-    """MB of shared memory that weights to actors on this host go through, uncopied by the router (0: over TCP like the rest)."""
+    shm_mb: Annotated[int, NON_NEGATIVE] = 8
+    """MB of shared memory that this service's large messages (weights) go through to clients on its host, uncopied by the router (0: over TCP like the rest)."""
     torch_threads: Annotated[int, AT_LEAST_ONE] = 1
     """CPU threads for torch (actors and browsers need the other cores)."""
     seed: int = 0

@@ -40,4 +40,4 @@ class ReplaySettings:
     stats_interval_s: Annotated[float, POSITIVE] = 1.0
     """Seconds between two published stats messages."""
     shm_mb: Annotated[int, NON_NEGATIVE] = 8
-    """MB of shared memory that batches to a learner on this host go through, uncopied by the router (0: over TCP like the rest)."""
+    """MB of shared memory that this service's large messages (batches) go through to clients on its host, uncopied by the router (0: over TCP like the rest)."""
