@@ -6,7 +6,7 @@ from typing import Annotated, Literal
 
 from proto.bounds import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, Range
 from proto.messages import MAX_CHUNK_STEPS
-from proto.transport import DEFAULT_ROUTER
+from proto.transport import DEFAULT_ROUTER, SHM_MB
 
 from .browser import Transport
 
@@ -33,7 +33,7 @@ class ActorSettings:
     """Truncate episodes after this many steps (0: no cap)."""
     seed: int = -1
     """Seed of the game and of exploration (-1: derived from the actor id)."""
-    shm_mb: Annotated[int, NON_NEGATIVE] = 8
+    shm_mb: Annotated[int, NON_NEGATIVE] = SHM_MB
     """MB of shared memory that this service's large messages (chunks) go through to clients on its host, uncopied by the router (0: over TCP like the rest)."""
     transport: Transport = "websocket"
     """How steps reach the browser: websocket (DevTools, fast) or selenium (execute_script)."""

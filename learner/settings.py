@@ -8,7 +8,7 @@ from typing import Annotated, Literal, get_args
 from proto.bounds import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, Range
 from proto.messages import MAX_BATCH, MAX_N_STEP
 from proto.runs import ResumeMode
-from proto.transport import DEFAULT_ROUTER
+from proto.transport import DEFAULT_ROUTER, SHM_MB
 
 Algo = Literal["dqn", "ddqn", "esarsa"]
 ALGOS = get_args(Algo)
@@ -72,7 +72,7 @@ class LearnerSettings:
     """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where to train: auto (a GPU where present, else the CPU), cpu or cuda."""
-    shm_mb: Annotated[int, NON_NEGATIVE] = 8
+    shm_mb: Annotated[int, NON_NEGATIVE] = SHM_MB
     """MB of shared memory that this service's large messages (weights) go through to clients on its host, uncopied by the router (0: over TCP like the rest)."""
     torch_threads: Annotated[int, AT_LEAST_ONE] = 1
     """CPU threads for torch (actors and browsers need the other cores)."""

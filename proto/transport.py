@@ -26,6 +26,8 @@ log = logging.getLogger("dino.transport")
 
 
 SHM_THRESHOLD = 64 << 10  # a message this large goes through the pool: batches, not stats
+# Every service's pool, in MB: one default, so that dino up offers one --shm-mb for them all.
+SHM_MB = 8
 
 
 def _base_config(mode: str, shm_pool: int = 0) -> zenoh.Config:

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from proto.bounds import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
 from proto.runs import ResumeMode
-from proto.transport import DEFAULT_ROUTER
+from proto.transport import DEFAULT_ROUTER, SHM_MB
 
 
 @dataclass
@@ -39,5 +39,5 @@ class ReplaySettings:
     """Seed of the sampler."""
     stats_interval_s: Annotated[float, POSITIVE] = 1.0
     """Seconds between two published stats messages."""
-    shm_mb: Annotated[int, NON_NEGATIVE] = 8
+    shm_mb: Annotated[int, NON_NEGATIVE] = SHM_MB
     """MB of shared memory that this service's large messages (batches) go through to clients on its host, uncopied by the router (0: over TCP like the rest)."""
