@@ -23,7 +23,10 @@ no_training  the same, but the replay never serves a batch, so the learner takes
 pinned     baseline and processes, each side held to the same CPUs in both layouts: the
            learner on the first CPU, the actors (their browsers too) on the others; the
            replay and the router, which only the distributed system has, on any CPU, so
-           their cost falls on both sides. --pairs baseline and processes runs in turn.
+           their cost falls on both sides. --pairs distributed runs, each between two
+           baseline runs (baseline, processes, baseline, ... baseline), and compared with the
+           mean of the two: a machine whose speed drifts over minutes (these VMs' do) would
+           otherwise count its drift between a baseline and the run after it as distribution.
            Unpinned (--unpinned), the kernel splits the cores between learning and acting
            differently in the two layouts (autogroup shares them by session, and the
            layouts have different sessions), and each ratio alone measures that split as
@@ -35,9 +38,10 @@ compose    the same stack through docker compose (--scale actor=N), with --compo
            images must build (docker/local-context.sh --wheel where no PyTorch index is
            reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
 
-Each figure is the median of --rounds spans (of every pair's, for the pinned layouts). The
-target is ``keeps_of_baseline``: the median over the pinned pairs of distributed over
-baseline, env steps/s and updates/s both >= 0.9 (each pair's in ``keeps_of_baseline_per_pair``).
+Each figure is the median of --rounds spans (of every run's, for the pinned layouts). The
+target is ``keeps_of_baseline``: the median over the pinned distributed runs of each one's
+figure over its two baselines' (sandwiched()), env steps/s and updates/s both >= 0.9 (each
+run's in ``keeps_of_baseline_per_pair``).
 The final line is JSON.
 """
 from __future__ import annotations
@@ -182,6 +186,18 @@ def solo(n: int, rounds: int, seconds: float, learner: bool = False,
             p.join(timeout=30)
             if p.is_alive():
                 p.kill()
+
+
+def sandwiched(baselines: list[float], distributed: list[float]) -> list[float]:
+    """Each distributed run's figure over the mean of the baseline runs just before and just
+    after it, for runs made in the order baseline, distributed, baseline, ... baseline (one
+    baseline more than distributed runs): a drift of the machine's speed that is steady over
+    the three runs cancels."""
+    if len(baselines) != len(distributed) + 1:
+        raise ValueError(f"{len(distributed)} distributed runs need {len(distributed) + 1} "
+                         f"baselines around them, not {len(baselines)}")
+    return [round(d / ((before + after) / 2), 3)
+            for d, before, after in zip(distributed, baselines, baselines[1:]) if before + after]
 
 
 # --- the distributed system: metrics.jsonl rows -> env steps/s over spans -------------------
@@ -388,8 +404,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup-timeout-s", type=float, default=60.0,
                         help="longest wait for the learner to start training before measuring")
     parser.add_argument("--pairs", type=int, default=3,
-                        help="pinned baseline and distributed runs, in turn: the target is the "
-                             "median of each pair's ratio")
+                        help="pinned distributed runs, each between two baseline runs: the "
+                             "target is the median of each one's ratio to the two")
     parser.add_argument("--unpinned", action="store_true",
                         help="measure both layouts unpinned too (the kernel's own split)")
     parser.add_argument("--compose", action="store_true", help="measure the compose stack too")
@@ -412,14 +428,17 @@ def main(argv: list[str] | None = None) -> int:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
             runs = {"solo": (*solo(n, r, s), [], [])}
-            # Pairs in turn, so that a slow minute of the machine falls on both sides.
-            pairs = [((*solo(n, r, s, learner=True, pinned=True), [], []),
-                      processes(n, r, s, w, pinned=True)) for _ in range(args.pairs)]
-            for i, kind in enumerate(("baseline_pinned", "processes_pinned")):
-                runs[kind] = tuple(sum((list(pair[i][j]) for pair in pairs), []) for j in range(4))
+            # In turn, each distributed run between two baselines (sandwiched()).
+            base_runs = [(*solo(n, r, s, learner=True, pinned=True), [], [])]
+            dist_runs = []
+            for _ in range(args.pairs):
+                dist_runs.append(processes(n, r, s, w, pinned=True))
+                base_runs.append((*solo(n, r, s, learner=True, pinned=True), [], []))
+            for kind, kind_runs in (("baseline_pinned", base_runs), ("processes_pinned", dist_runs)):
+                runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), []) for j in range(4))
             for j, figure in enumerate(("env_steps", "updates")):
-                pair_keeps[figure][str(n)] = [round(median(d[j]) / median(b[j]), 3)
-                                              for b, d in pairs if median(b[j])]
+                pair_keeps[figure][str(n)] = sandwiched([median(b[j]) for b in base_runs],
+                                                        [median(d[j]) for d in dist_runs])
             if args.unpinned:
                 runs["baseline"] = (*solo(n, r, s, learner=True), [], [])
                 runs["processes"] = processes(n, r, s, w)

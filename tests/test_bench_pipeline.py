@@ -1,6 +1,9 @@
 """dino bench pipeline's spans: counters over the learner's metrics rows, after a warm-up
-that waits for the replay's ring to fill (pure logic: synthetic rows, no service)."""
-from bench.pipeline import TABLE_CAPACITY, baseline_table, measure
+that waits for the replay's ring to fill; and its ratios to the baselines around each run
+(pure logic: synthetic rows, no service)."""
+import pytest
+
+from bench.pipeline import TABLE_CAPACITY, baseline_table, measure, sandwiched
 from replay.storage import FrameRing
 
 FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
@@ -51,3 +54,12 @@ def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_
     assert table.ring.next_wid >= table.ring.slots == FrameRing.slots_for(TABLE_CAPACITY)
     # Full: what it holds short of its capacity are the episodes' reset frames.
     assert table.size >= 0.99 * TABLE_CAPACITY
+
+
+def test_each_distributed_run_is_compared_with_the_baselines_on_both_sides():
+    # A machine slowing steadily (baselines 100, 90, 80) and a distributed system that keeps
+    # 0.95 of it: against the baseline before it alone, each run would seem to keep 0.90.
+    assert sandwiched([100.0, 90.0, 80.0], [0.95 * 95, 0.95 * 85]) == [0.95, 0.95]
+    assert sandwiched([10.0, 0.0, 0.0], [5.0, 5.0]) == [1.0]  # no baseline: no ratio
+    with pytest.raises(ValueError, match="2 distributed runs need 3 baselines"):
+        sandwiched([100.0, 90.0], [95.0, 85.0])
