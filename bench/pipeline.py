@@ -21,9 +21,12 @@ processes  `dino router`, `dino replay` (rate limiting off: --samples-per-insert
 no_training  the same, but the replay never serves a batch, so the learner takes no
            gradient step: what publishing, routing and inserting cost the actors alone.
 pinned     baseline and processes, each side held to the same CPUs in both layouts: the
-           learner on the first CPU, the actors (their browsers too) on the others; the
-           replay and the router, which only the distributed system has, on any CPU, so
-           their cost falls on both sides. --pairs distributed runs, each between two
+           learner on the first CPU, the actors (their browsers too) on the others. Of the
+           two services only the distributed system has, the replay runs on the actors'
+           CPUs and the router on any: left free, the kernel ran both on the learner's CPU
+           (the actors' holds twice as many busy processes), where their cost fell on the
+           updates alone and bounded their ratio at about 0.9 (docs/benchmarks.md,
+           "Pipeline"). --pairs distributed runs, each between two
            baseline runs (baseline, processes, baseline, ... baseline), and compared with the
            mean of the two: a machine whose speed drifts over minutes (these VMs' do) would
            otherwise count its drift between a baseline and the run after it as distribution.
@@ -272,11 +275,12 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
               training: bool = True, shipped: bool = False,
               pinned: bool = False) -> tuple[list[float], ...]:
     """Env steps/s, updates/s, samples per insert and batch waits of spans (measure()).
-    ``training=False``: the replay never holds enough to serve a batch (its min size is out of reach), so the
-    learner takes no gradient step: the pipeline's cost alone. ``shipped``: the replay's
-    default rate limiter, as `dino up` runs it (else off, the learner free-running).
-    ``pinned``: the learner and the actors on the CPUs of role_cpus. Not shipped, the
-    replay keeps the baseline table's capacity, and the spans start once its ring is full."""
+    ``training=False``: the replay never holds enough to serve a batch (its min size is out
+    of reach), so the learner takes no gradient step: the pipeline's cost alone.
+    ``shipped``: the replay's default rate limiter, as `dino up` runs it (else off, the
+    learner free-running). ``pinned``: the learner and the actors on the CPUs of role_cpus,
+    the replay on the actors'. Not shipped, the replay keeps the baseline table's capacity,
+    and the spans start once its ring is full."""
     cpus = role_cpus(pinned)
     router, run = free_endpoint(), f"bench-pipeline-{n}"
     with tempfile.TemporaryDirectory(prefix="dino-bench-") as runs:
@@ -291,7 +295,8 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         ensure_secrets(secrets, [f"bench-{i}" for i in range(n)])
         procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
                  spawn("replay", *common, "--runs-dir", runs, *replay_flags,
-                       "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay")),
+                       "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay"),
+                       cpus=cpus["actor"]),
                  spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", LOG_INTERVAL_S,
                        "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
         procs += [spawn("actor", *common, "--id", f"bench-{i}",
