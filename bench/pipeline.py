@@ -26,10 +26,10 @@ pinned     baseline and processes, each side held to the same CPUs in both layou
            CPUs and the router on any: left free, the kernel ran both on the learner's CPU
            (the actors' holds twice as many busy processes), where their cost fell on the
            updates alone and bounded their ratio at about 0.9 (docs/benchmarks.md,
-           "Pipeline"). --pairs distributed runs, each between two
-           baseline runs (baseline, processes, baseline, ... baseline), and compared with the
-           mean of the two: a machine whose speed drifts over minutes (these VMs' do) would
-           otherwise count its drift between a baseline and the run after it as distribution.
+           "Pipeline"). --pairs distributed runs, each between two baseline runs
+           (baseline, processes, baseline, ... baseline), and compared with the mean of the
+           two: a machine whose speed drifts over minutes (these VMs' do) would otherwise
+           count its drift between a baseline and the run after it as distribution.
            Unpinned (--unpinned), the kernel splits the cores between learning and acting
            differently in the two layouts (autogroup shares them by session, and the
            layouts have different sessions), and each ratio alone measures that split as
@@ -433,12 +433,14 @@ def main(argv: list[str] | None = None) -> int:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
             runs = {"solo": (*solo(n, r, s), [], [])}
+            def baseline_run():
+                return (*solo(n, r, s, learner=True, pinned=True), [], [])
+
             # In turn, each distributed run between two baselines (sandwiched()).
-            base_runs = [(*solo(n, r, s, learner=True, pinned=True), [], [])]
-            dist_runs = []
+            base_runs, dist_runs = [baseline_run()], []
             for _ in range(args.pairs):
                 dist_runs.append(processes(n, r, s, w, pinned=True))
-                base_runs.append((*solo(n, r, s, learner=True, pinned=True), [], []))
+                base_runs.append(baseline_run())
             for kind, kind_runs in (("baseline_pinned", base_runs), ("processes_pinned", dist_runs)):
                 runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), []) for j in range(4))
             for j, figure in enumerate(("env_steps", "updates")):
