@@ -124,12 +124,9 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
 
     def heartbeat() -> None:
         # Its own thread: the status goes on while the actor waits for the rate limiter.
-        beats = 0
         while not stop.wait(1.0):
             status_pub.put(status())
-            beats += 1
-            if beats % 10 == 0:  # what a rejected payload left in the heap goes back
-                release_free_memory()
+            release_free_memory()  # what a rejected payload left in the heap goes back
 
     beat = threading.Thread(target=heartbeat, name="status", daemon=True)
     beat.start()

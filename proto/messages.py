@@ -230,9 +230,25 @@ MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Prog
                                      Credit, ReplayStats, Weights)}
 
 
+def _binary_bytes(value) -> int:
+    """The bytes that a wire value's binary parts hold, nested ones too."""
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return len(value)
+    if isinstance(value, dict):
+        return sum(map(_binary_bytes, value.values()))
+    if isinstance(value, list):
+        return sum(map(_binary_bytes, value))
+    return 0
+
+
 def encode(msg) -> bytes:
     """The msgpack bytes of a message."""
-    return msgpack.packb({"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}, use_bin_type=True)
+    wire = {"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}
+    # msgpack grows its buffer by doubling: a 2.9 MB batch passed 4 MB, where glibc maps a
+    # buffer (proto/transport.py) instead of reusing heap, and faulted in all of its pages
+    # again for every batch (2.8 ms instead of 0.2 on a 2-core VM). Sized at the outset, the
+    # buffer is allocated once, at the message's size.
+    return msgpack.Packer(use_bin_type=True, buf_size=_binary_bytes(wire) + 4096).pack(wire)
 
 
 def decode(payload, kind):

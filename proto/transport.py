@@ -203,11 +203,21 @@ class Rejections:
 _LARGE = 1 << 20  # a rejected payload this large has its heap handed back at once
 
 
-def release_free_memory() -> None:
-    """Hand freed heap back to the OS: payloads decoded on Zenoh's threads leave glibc
-    arenas holding tens of MB that would otherwise count as resident forever."""
-    if _LIBC is not None:
-        _LIBC.malloc_trim(0)
+TRIM_EVERY_S = 5.0
+_last_trim = -TRIM_EVERY_S
+
+
+def release_free_memory(now: bool = False) -> None:
+    """Hand freed heap back to the OS, at most once every TRIM_EVERY_S unless ``now``:
+    payloads decoded on Zenoh's threads leave glibc arenas holding tens of MB that would
+    otherwise count as resident forever. Each trim costs a page fault for every page of
+    free heap that is used again: trimming each second, the replay faulted some 1,600 times
+    a second against 3 without (docs/benchmarks.md, "Pipeline")."""
+    global _last_trim
+    if _LIBC is None or not (now or time.monotonic() - _last_trim >= TRIM_EVERY_S):
+        return
+    _last_trim = time.monotonic()
+    _LIBC.malloc_trim(0)
 
 
 try:
@@ -220,7 +230,7 @@ try:
     # or a chunk of frames is allocated, filled and freed many times a second, and with
     # glibc's defaults each is mapped and unmapped, a page fault per 4 KB (sampling and
     # encoding a batch took 6 ms instead of 0.5 ms on a 2-core VM). release_free_memory()
-    # hands freed heap back every few seconds instead. Weights (4.8 MB for the default
+    # hands freed heap back every TRIM_EVERY_S instead. Weights (4.8 MB for the default
     # network, one message per 50 updates) and oversize payloads are still mapped.
     _LIBC.mallopt(-3, 4 << 20)  # M_MMAP_THRESHOLD: above the default batch and chunk
     _LIBC.mallopt(-1, 16 << 20)  # M_TRIM_THRESHOLD
@@ -247,7 +257,7 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
             # Out of the except block, the copy that decode made (its traceback held it) is
             # freed: what a large one cost goes back now, not at the next trim.
             if len(sample.payload) > _LARGE:
-                release_free_memory()
+                release_free_memory(now=True)
             return
         try:
             handle(msg, where)
