@@ -20,7 +20,7 @@ def test_trims_are_spaced_unless_asked_for_now(monkeypatch):
     monkeypatch.setattr(transport, "_last_trim", -transport.TRIM_EVERY_S)
     monkeypatch.setattr(transport.time, "monotonic", lambda: clock[0])
     transport.release_free_memory()
-    for _ in range(5):  # a service calling each second
+    while clock[0] + 1.0 < 1000.0 + transport.TRIM_EVERY_S:  # a service calling each second
         clock[0] += 1.0
         transport.release_free_memory()
     assert libc.trims == 1
