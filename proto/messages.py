@@ -246,7 +246,7 @@ def encode(msg) -> bytes:
     wire = {"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}
     # msgpack grows its buffer by doubling: a 2.9 MB batch passed 4 MB, where glibc maps a
     # buffer (proto/transport.py) instead of reusing heap, and faulted in all of its pages
-    # again for every batch (2.8 ms instead of 0.2 on a 2-core VM). Sized at the outset, the
+    # again for every batch (2.8 ms instead of 0.3 on a 2-core VM). Sized at the outset, the
     # buffer is allocated once, at the message's size.
     return msgpack.Packer(use_bin_type=True, buf_size=_binary_bytes(wire) + 4096).pack(wire)
 
