@@ -22,10 +22,10 @@ no_training  the same, but the replay never serves a batch, so the learner takes
            gradient step: what publishing, routing and inserting cost the actors alone.
 pinned     baseline and processes, each side held to the same CPUs in both layouts: the
            learner on the first CPU, the actors (their browsers too) on the others. Of the
-           two services only the distributed system has, the replay runs on the actors'
-           CPUs and the router on any: left free, the kernel ran both on the learner's CPU
-           (the actors' holds twice as many busy processes), where their cost fell on the
-           updates alone and bounded their ratio at about 0.9 (docs/benchmarks.md,
+           two services only the distributed system has, the replay runs on the learner's
+           CPU and the router on any: most of the replay's work, drawing and gathering
+           batches, is what the baseline's learner does on its own CPU; beside the actors
+           it took their env steps for the learner's sampling (docs/benchmarks.md,
            "Pipeline"). --pairs distributed runs, each between two baseline runs
            (baseline, processes, baseline, ... baseline), and compared with the mean of the
            two: a machine whose speed drifts over minutes (these VMs' do) would otherwise
@@ -279,7 +279,7 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
     of reach), so the learner takes no gradient step: the pipeline's cost alone.
     ``shipped``: the replay's default rate limiter, as `dino up` runs it (else off, the
     learner free-running). ``pinned``: the learner and the actors on the CPUs of role_cpus,
-    the replay on the actors'. Not shipped, the replay keeps the baseline table's capacity,
+    the replay on the learner's. Not shipped, the replay keeps the baseline table's capacity,
     and the spans start once its ring is full."""
     cpus = role_cpus(pinned)
     router, run = free_endpoint(), f"bench-pipeline-{n}"
@@ -296,7 +296,7 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
                  spawn("replay", *common, "--runs-dir", runs, *replay_flags,
                        "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay"),
-                       cpus=cpus["actor"]),
+                       cpus=cpus["learner"]),
                  spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", LOG_INTERVAL_S,
                        "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
         procs += [spawn("actor", *common, "--id", f"bench-{i}",
