@@ -214,9 +214,10 @@ def release_free_memory(now: bool = False) -> None:
     free heap that is used again: trimming each second, the replay faulted some 1,600 times
     a second against 3 without (docs/benchmarks.md, "Pipeline")."""
     global _last_trim
-    if _LIBC is None or not (now or time.monotonic() - _last_trim >= TRIM_EVERY_S):
+    t = time.monotonic()
+    if _LIBC is None or not (now or t - _last_trim >= TRIM_EVERY_S):
         return
-    _last_trim = time.monotonic()
+    _last_trim = t
     _LIBC.malloc_trim(0)
 
 
