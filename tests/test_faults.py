@@ -111,8 +111,10 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         figures["learner back s"] = time.monotonic() - killed
         backwards = [i for i, (a, b) in enumerate(zip(versions, versions[1:])) if b <= a]
         assert not backwards, f"a weights version went backwards: {versions[max(0, backwards[0] - 3):backwards[0] + 4]}"
-        # Its first weights go out before its start-up line, which reaches us through dino up's pipe.
-        assert wait_for(lambda: run.said("learner resumed"), 5, 0.1)
+        # Its first weights go out before its start-up line, which reaches us through dino up's
+        # pipe: under load (CI, both cores busy) once more than 5 s later.
+        assert wait_for(lambda: run.said("learner resumed"), 20, 0.1), \
+            [line for line in run.lines if "learner" in line][-3:]
 
         # The replay: back from its snapshot; what it lost is counted, the learner says so.
         assert wait_for(lambda: (tmp_path / "faults" / "replay" / "replay.npz").is_file(), 30, 0.5)
