@@ -35,18 +35,19 @@ def test_oversize_payloads_leave_no_lasting_memory(tmp_path, router_endpoint):
                             if f"cli {name}" in " ".join(p.cmdline()))
                  for name in ("router", "replay", "learner", "actor")}
         before = _rss(procs)
+        attacked = (keys.weights, keys.transitions("big-x"))
         with open_client(router_endpoint) as session:
             for i in range(10):
                 # Half beyond what any link takes, half beyond what a weights message may be.
                 size = 100 * 2**20 if i % 2 else SMALLEST
-                session.put(keys.weights, b"\x00" * size)
-                session.put(keys.transitions("big-x"), b"\x00" * size)
+                for key in attacked:
+                    session.put(key, b"\x00" * size)
                 time.sleep(0.5)
             # The router drops the rest of a 40 MB message that it cannot queue, and the
             # receiver's Zenoh holds the part it got until the next message in pieces on that
             # channel begins (up to 37 MB, measured). The learner's weights between hosts are
             # such messages; here, one invalid 2 MB message on each key, with the same QoS.
-            for key in (keys.weights, keys.transitions("big-x")):
+            for key in attacked:
                 session.put(key, b"\x01" * (2 << 20))
         time.sleep(15)  # the services hand freed memory back every few seconds
         after = _rss(procs)
