@@ -117,15 +117,17 @@ def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results)
         obs, _ = env.reset(seed=seed)
         for r in range(rounds):
             barrier.wait(timeout=300)
-            n, start = 0, time.perf_counter()
+            n, episodes, start = 0, 0, time.perf_counter()
             while True:
                 obs, _, terminated, truncated, _ = env.step(policy.act(obs))
                 n += 1
                 if terminated or truncated:
                     obs, _ = env.reset()
+                    episodes += 1
                 if n % 8 == 0 and time.perf_counter() - start >= seconds:
                     break
             results.put(("steps", r, n / (time.perf_counter() - start)))
+            results.put(("episodes", r, (n, episodes)))
     finally:
         env.close()
 
@@ -160,9 +162,10 @@ def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None
 
 
 def solo(n: int, rounds: int, seconds: float, learner: bool = False,
-         pinned: bool = False) -> tuple[list[float], list[float]]:
+         pinned: bool = False) -> tuple[list[float], list[float], list[float]]:
     """Summed steps/s of ``n`` actor loops running at once, one value per round; with
-    ``learner``, beside a plain learner loop training flat out, and its updates/s."""
+    ``learner``, beside a plain learner loop training flat out, its updates/s; and the env
+    steps per episode ended in each round (per_episode())."""
     ctx = mp.get_context("spawn")
     results, barrier = ctx.Queue(), ctx.Barrier(n + learner)
     cpus = role_cpus(pinned)
@@ -177,18 +180,29 @@ def solo(n: int, rounds: int, seconds: float, learner: bool = False,
         p.start()
     try:
         per_round, updates = [0.0] * rounds, [0.0] * rounds
-        for _ in range(len(procs) * rounds):
-            kind, r, rate = results.get(timeout=300 + 2 * seconds)
+        steps_episodes = [[0, 0] for _ in range(rounds)]
+        for _ in range((2 * n + learner) * rounds):
+            kind, r, value = results.get(timeout=300 + 2 * seconds)
             if kind == "updates":
-                updates[r] = rate
+                updates[r] = value
+            elif kind == "episodes":
+                steps_episodes[r][0] += value[0]
+                steps_episodes[r][1] += value[1]
             else:
-                per_round[r] += rate
-        return per_round, updates
+                per_round[r] += value
+        return per_round, updates, [per_episode(*se) for se in steps_episodes]
     finally:
         for p in procs:
             p.join(timeout=30)
             if p.is_alive():
                 p.kill()
+
+
+def per_episode(steps: int, episodes: int) -> float:
+    """Env steps per episode ended: each reset costs the browser a restart that a step does
+    not, so a layout whose policy crashes sooner steps slower for it, not for distribution.
+    The steps of a span over the episodes it ended (its steps when none ended)."""
+    return round(steps / max(episodes, 1), 1)
 
 
 def sandwiched(baselines: list[float], distributed: list[float]) -> list[float]:
@@ -201,6 +215,12 @@ def sandwiched(baselines: list[float], distributed: list[float]) -> list[float]:
                          f"baselines around them, not {len(baselines)}")
     return [round(d / ((before + after) / 2), 3)
             for d, before, after in zip(distributed, baselines, baselines[1:]) if before + after]
+
+
+def _as_measured(run: tuple[list[float], list[float], list[float]]) -> tuple[list[float], ...]:
+    """A solo() run in measure()'s shape: no samples per insert or batch waits."""
+    steps, updates, lengths = run
+    return steps, updates, [], [], lengths
 
 
 # --- the distributed system: metrics.jsonl rows -> env steps/s over spans -------------------
@@ -230,8 +250,8 @@ class MetricsTail:
 def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             alive=lambda: True, training: bool = True,
             fill: int = 0) -> tuple[list[float], ...]:
-    """Env steps/s, the learner's updates/s, samples per insert and the share of the time
-    the learner waited for batches, over ``rounds`` consecutive spans of ``seconds``, from
+    """Env steps/s, the learner's updates/s, samples per insert, the share of the time
+    the learner waited for batches and env steps per episode (per_episode()), over ``rounds`` consecutive spans of ``seconds``, from
     the metrics rows ``rows()`` returns.
 
     The first span starts once ``n`` actors are alive, steps grow, the replay has inserted
@@ -252,7 +272,7 @@ def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {rows()[-2:]}")
         else:
             time.sleep(0.5)
-    rates, updates, ratios, waits = [], [], [], []
+    rates, updates, ratios, waits, lengths = [], [], [], [], []
     while len(rates) < rounds:
         time.sleep(0.5)
         if not alive():
@@ -267,14 +287,17 @@ def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             sampled = end.get("replay_sampled", 0) - start.get("replay_sampled", 0)
             ratios.append(sampled / inserted if inserted > 0 else 0.0)
             waits.append((end.get("batch_wait_s", 0) - start.get("batch_wait_s", 0)) / span)
+            lengths.append(per_episode(end["env_steps"] - start["env_steps"],
+                                       end.get("episodes", 0) - start.get("episodes", 0)))
             start = end
-    return rates, updates, ratios, waits
+    return rates, updates, ratios, waits, lengths
 
 
 def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
               training: bool = True, shipped: bool = False,
               pinned: bool = False) -> tuple[list[float], ...]:
-    """Env steps/s, updates/s, samples per insert and batch waits of spans (measure()).
+    """Env steps/s, updates/s, samples per insert, batch waits and steps per episode of
+    spans (measure()).
     ``training=False``: the replay never holds enough to serve a batch (its min size is out
     of reach), so the learner takes no gradient step: the pipeline's cost alone.
     ``shipped``: the replay's default rate limiter, as `dino up` runs it (else off, the
@@ -428,13 +451,14 @@ def main(argv: list[str] | None = None) -> int:
     updates: dict[str, dict] = {k: {} for k in kinds}
     ratio: dict[str, dict] = {k: {} for k in kinds}
     wait: dict[str, dict] = {k: {} for k in kinds}
+    length: dict[str, dict] = {k: {} for k in kinds}
     pair_keeps: dict[str, dict] = {"env_steps": {}, "updates": {}}
     try:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
-            runs = {"solo": (*solo(n, r, s), [], [])}
+            runs = {"solo": _as_measured(solo(n, r, s))}
             def baseline_run():
-                return (*solo(n, r, s, learner=True, pinned=True), [], [])
+                return _as_measured(solo(n, r, s, learner=True, pinned=True))
 
             # In turn, each distributed run between two baselines (sandwiched()).
             base_runs, dist_runs = [baseline_run()], []
@@ -442,18 +466,18 @@ def main(argv: list[str] | None = None) -> int:
                 dist_runs.append(processes(n, r, s, w, pinned=True))
                 base_runs.append(baseline_run())
             for kind, kind_runs in (("baseline_pinned", base_runs), ("processes_pinned", dist_runs)):
-                runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), []) for j in range(4))
+                runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), []) for j in range(5))
             for j, figure in enumerate(("env_steps", "updates")):
                 pair_keeps[figure][str(n)] = sandwiched([median(b[j]) for b in base_runs],
                                                         [median(d[j]) for d in dist_runs])
             if args.unpinned:
-                runs["baseline"] = (*solo(n, r, s, learner=True), [], [])
+                runs["baseline"] = _as_measured(solo(n, r, s, learner=True))
                 runs["processes"] = processes(n, r, s, w)
             runs["no_training"] = processes(n, r, s, w, training=False)
             runs["shipped"] = processes(n, r, s, w, shipped=True)
             if compose is not None:
                 runs["compose"] = compose_stack(compose, n, r, s, w)
-            for kind, (rates, kind_updates, kind_ratios, kind_waits) in runs.items():
+            for kind, (rates, kind_updates, kind_ratios, kind_waits, kind_lengths) in runs.items():
                 steps[kind][str(n)] = median(rates)
                 if any(kind_updates):
                     updates[kind][str(n)] = median(kind_updates)
@@ -461,6 +485,7 @@ def main(argv: list[str] | None = None) -> int:
                     ratio[kind][str(n)] = median(kind_ratios)
                 if kind_waits:
                     wait[kind][str(n)] = median(kind_waits)
+                length[kind][str(n)] = median(kind_lengths)
             print(f"bench pipeline: {n} actor(s): " + ", ".join(
                 f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}"
                 + (f" ({median(u):.1f} updates/s)" if any(u) else "")
@@ -481,6 +506,9 @@ def main(argv: list[str] | None = None) -> int:
           # The share of the time the distributed learner waited for a batch: near 0, its
           # gradient steps (its CPU) bound its updates; else batches or the limiter did.
           "learner_batch_wait_fraction": {k: v or None for k, v in wait.items()},
+          # Env steps per episode ended: the policies of the layouts differ (the distributed
+          # actors' weights are the learner's, changing), and so may their resets per step.
+          "env_steps_per_episode": {k: v or None for k, v in length.items()},
           # The target: the distributed system keeps >= 90% of the same work done in one
           # place on the same machine, env steps and updates both, each side on the same CPUs.
           "keeps_of_baseline": {f: {n: median(v) for n, v in per_n.items()}

@@ -3,7 +3,7 @@ that waits for the replay's ring to fill; and its ratios to the baselines around
 (pure logic: synthetic rows, no service)."""
 import pytest
 
-from bench.pipeline import TABLE_CAPACITY, baseline_table, measure, sandwiched
+from bench.pipeline import TABLE_CAPACITY, baseline_table, measure, per_episode, sandwiched
 from replay.storage import FrameRing
 
 FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
@@ -12,13 +12,15 @@ FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
 def _rows(n_rows: int = 30) -> list[dict]:
     """One row a second: 2 actors alive from row 1, the learner training from row 3, the
     replay's inserted transitions reaching 1,000 at row FILLED_AT; 100 env steps a second
-    before it, 400 after, so that a span's rate tells where it started."""
+    before it, 400 after, so that a span's rate tells where it started; 2 episodes end a
+    second."""
     rows, steps = [], 0
     for i in range(n_rows):
         steps += 100 if i <= FILLED_AT else 400
         rows.append({"time": 100.0 + i, "actors_alive": 2 if i else 0, "env_steps": steps,
                      "updates": max(0, 20 * (i - 2)), "transitions": 1000 * i // FILLED_AT,
-                     "replay_sampled": max(0, 640 * (i - 2)), "batch_wait_s": 0.05 * i})
+                     "replay_sampled": max(0, 640 * (i - 2)), "batch_wait_s": 0.05 * i,
+                     "episodes": 2 * i})
     return rows
 
 
@@ -34,17 +36,18 @@ def _growing(rows: list[dict]):
 
 
 def test_spans_start_once_the_replay_has_inserted_the_fill():
-    rates, updates, ratios, waits = measure(_growing(_rows()), 2, rounds=2, seconds=2.0,
-                                            warmup_timeout_s=60, fill=1000)
+    rates, updates, ratios, waits, lengths = measure(_growing(_rows()), 2, rounds=2,
+                                                     seconds=2.0, warmup_timeout_s=60, fill=1000)
     # From row 6 (not row 3, where the learner first trained): rows 6-8 and 8-10.
     assert rates == [400.0, 400.0]
     assert updates == [20.0, 20.0]
     assert ratios == [1280 / 333, 1280 / 333]  # sampled over inserted, per span
     assert [round(w, 6) for w in waits] == [0.05, 0.05]
+    assert lengths == [200.0, 200.0]  # 800 env steps, 4 episodes ended, per span
 
 
 def test_without_a_fill_the_spans_start_when_the_learner_trains():
-    rates, updates, _, _ = measure(_growing(_rows()), 2, rounds=1, seconds=1.0,
+    rates, updates, *_ = measure(_growing(_rows()), 2, rounds=1, seconds=1.0,
                                    warmup_timeout_s=60)
     assert rates == [100.0] and updates == [20.0]  # rows 3-4, the ring still filling
 
@@ -63,3 +66,8 @@ def test_each_distributed_run_is_compared_with_the_baselines_on_both_sides():
     assert sandwiched([10.0, 0.0, 0.0], [5.0, 5.0]) == [1.0]  # no baseline: no ratio
     with pytest.raises(ValueError, match="2 distributed runs need 3 baselines"):
         sandwiched([100.0, 90.0], [95.0, 85.0])
+
+
+def test_steps_per_episode_counts_a_span_without_an_ended_episode_as_one():
+    assert per_episode(900, 3) == 300.0
+    assert per_episode(900, 0) == 900.0  # a lower bound: the episode is still going
