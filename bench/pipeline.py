@@ -334,6 +334,20 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             stop(*reversed(procs))
 
 
+def pinned_in_turn(n: int, pairs: int, rounds: int, seconds: float,
+                   warmup_timeout_s: float) -> tuple[list[tuple], list[tuple]]:
+    """``pairs`` pinned distributed runs, each between two pinned baseline runs
+    (sandwiched()): the baseline runs, then the distributed ones."""
+    def baseline() -> tuple[list[float], ...]:
+        return _as_measured(solo(n, rounds, seconds, learner=True, pinned=True))
+
+    base_runs, dist_runs = [baseline()], []
+    for _ in range(pairs):
+        dist_runs.append(processes(n, rounds, seconds, warmup_timeout_s, pinned=True))
+        base_runs.append(baseline())
+    return base_runs, dist_runs
+
+
 # --- the compose stack -----------------------------------------------------------------------
 
 class Compose:
@@ -457,14 +471,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
             runs = {"solo": _as_measured(solo(n, r, s))}
-            def baseline_run():
-                return _as_measured(solo(n, r, s, learner=True, pinned=True))
-
-            # In turn, each distributed run between two baselines (sandwiched()).
-            base_runs, dist_runs = [baseline_run()], []
-            for _ in range(args.pairs):
-                dist_runs.append(processes(n, r, s, w, pinned=True))
-                base_runs.append(baseline_run())
+            base_runs, dist_runs = pinned_in_turn(n, args.pairs, r, s, w)
             for kind, kind_runs in (("baseline_pinned", base_runs), ("processes_pinned", dist_runs)):
                 runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), []) for j in range(5))
             for j, figure in enumerate(("env_steps", "updates")):
