@@ -199,9 +199,9 @@ def solo(n: int, rounds: int, seconds: float, learner: bool = False,
 
 
 def per_episode(steps: int, episodes: int) -> float:
-    """Env steps per episode ended: each reset costs the browser a restart that a step does
-    not, so a layout whose policy crashes sooner steps slower for it, not for distribution.
-    The steps of a span over the episodes it ended (its steps when none ended)."""
+    """Env steps per episode ended: a reset is a round trip to the page of its own, so the
+    layouts step alike only where their policies end episodes about as often. The steps of
+    a span over the episodes it ended (its steps when none ended)."""
     return round(steps / max(episodes, 1), 1)
 
 
@@ -251,8 +251,8 @@ def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
             alive=lambda: True, training: bool = True,
             fill: int = 0) -> tuple[list[float], ...]:
     """Env steps/s, the learner's updates/s, samples per insert, the share of the time
-    the learner waited for batches and env steps per episode (per_episode()), over ``rounds`` consecutive spans of ``seconds``, from
-    the metrics rows ``rows()`` returns.
+    the learner waited for batches and env steps per episode (per_episode()), over
+    ``rounds`` consecutive spans of ``seconds``, from the metrics rows ``rows()`` returns.
 
     The first span starts once ``n`` actors are alive, steps grow, the replay has inserted
     ``fill`` transitions and (``training``) the learner trains, or ``warmup_timeout_s`` has
