@@ -85,10 +85,20 @@ def service_options(defaults: dict) -> dict[str, list[Option]]:
 
 def add_up_options(parser: argparse.ArgumentParser, defaults: dict) -> None:
     add_options(parser, options(UpSettings, defaults))
-    seen: set[str] = set()
-    for opts in service_options(defaults).values():
-        add_options(parser, [o for o in opts if o.flag not in seen])
-        seen.update(o.flag for o in opts)
+    # One flag per field, however many services take it; where their docs differ, its help
+    # gives each service's (the messages --shm-mb sends are each service's own).
+    by_flag: dict[str, list[tuple[str, Option]]] = {}
+    for service, opts in service_options(defaults).items():
+        for o in opts:
+            by_flag.setdefault(o.flag, []).append((service, o))
+    merged = []
+    for owners in by_flag.values():
+        first = owners[0][1]
+        if len({o.doc for _, o in owners}) > 1:
+            first = dataclasses.replace(first, doc=" ".join(f"{service}: {o.doc}"
+                                                            for service, o in owners))
+        merged.append(first)
+    add_options(parser, merged)
 
 
 def up_settings(args: argparse.Namespace, parser: argparse.ArgumentParser):

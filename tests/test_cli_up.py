@@ -80,3 +80,16 @@ def test_only_a_service_own_early_error_stops_the_run():
     child.schedule_restart(soon)
     assert child.restart_at == soon + 1.0 and child.restarts == 1
     assert not child.failed_to_start(1, soon)  # after a restart, errors are faults like any other
+
+
+def test_a_flag_that_services_share_gives_each_service_doc_where_they_differ(capsys):
+    with pytest.raises(SystemExit):
+        _up("--help")
+    help_text = " ".join(capsys.readouterr().out.split())
+    start = help_text.rindex("--shm-mb SHM_MB")  # its help, after the usage line
+    shm = help_text[start:help_text.index("env DINO_SHM_MB", start)]
+    # Each service sends its own large messages through shared memory.
+    for service, messages in (("replay", "batches"), ("learner", "weights"), ("actor", "chunks")):
+        assert f"{service}: MB of shared memory that this service's large messages " \
+               f"({messages})" in shm
+    assert help_text.count("--shm-mb SHM_MB") == 2  # in the usage line and once below
