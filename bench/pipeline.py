@@ -81,11 +81,12 @@ LOG_INTERVAL_S = "5"
 
 def role_cpus(pinned: bool) -> dict[str, set[int] | None]:
     """The CPUs of each side: with ``pinned`` (and 2 CPUs or more) the learner's the first,
-    the actors' the others; else any."""
+    the replay's the learner's (the module's docstring, "pinned", says why), the actors'
+    the others; else any. The router has none: it runs anywhere."""
     cpus = sorted(os.sched_getaffinity(0))
     if not pinned or len(cpus) < 2:
-        return {"learner": None, "actor": None}
-    return {"learner": {cpus[0]}, "actor": set(cpus[1:])}
+        return {"learner": None, "replay": None, "actor": None}
+    return {"learner": {cpus[0]}, "replay": {cpus[0]}, "actor": set(cpus[1:])}
 
 
 def _place(cpus: set[int] | None) -> None:
@@ -301,8 +302,8 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
     ``training=False``: the replay never holds enough to serve a batch (its min size is out
     of reach), so the learner takes no gradient step: the pipeline's cost alone.
     ``shipped``: the replay's default rate limiter, as `dino up` runs it (else off, the
-    learner free-running). ``pinned``: the learner and the actors on the CPUs of role_cpus,
-    the replay on the learner's. Not shipped, the replay keeps the baseline table's capacity,
+    learner free-running). ``pinned``: the learner, the replay and the actors on the CPUs
+    of role_cpus. Not shipped, the replay keeps the baseline table's capacity,
     and the spans start once its ring is full."""
     cpus = role_cpus(pinned)
     router, run = free_endpoint(), f"bench-pipeline-{n}"
@@ -319,7 +320,7 @@ def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
         procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
                  spawn("replay", *common, "--runs-dir", runs, *replay_flags,
                        "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay"),
-                       cpus=cpus["learner"]),
+                       cpus=cpus["replay"]),
                  spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", LOG_INTERVAL_S,
                        "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
         procs += [spawn("actor", *common, "--id", f"bench-{i}",
