@@ -127,8 +127,7 @@ def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results)
                     episodes += 1
                 if n % 8 == 0 and time.perf_counter() - start >= seconds:
                     break
-            results.put(("steps", r, n / (time.perf_counter() - start)))
-            results.put(("episodes", r, (n, episodes)))
+            results.put(("steps", r, (n / (time.perf_counter() - start), n, episodes)))
     finally:
         env.close()
 
@@ -182,15 +181,15 @@ def solo(n: int, rounds: int, seconds: float, learner: bool = False,
     try:
         per_round, updates = [0.0] * rounds, [0.0] * rounds
         steps_episodes = [[0, 0] for _ in range(rounds)]
-        for _ in range((2 * n + learner) * rounds):
+        for _ in range(len(procs) * rounds):
             kind, r, value = results.get(timeout=300 + 2 * seconds)
             if kind == "updates":
                 updates[r] = value
-            elif kind == "episodes":
-                steps_episodes[r][0] += value[0]
-                steps_episodes[r][1] += value[1]
             else:
-                per_round[r] += value
+                rate, steps, episodes = value
+                per_round[r] += rate
+                steps_episodes[r][0] += steps
+                steps_episodes[r][1] += episodes
         return per_round, updates, [per_episode(*se) for se in steps_episodes]
     finally:
         for p in procs:
@@ -474,7 +473,8 @@ def main(argv: list[str] | None = None) -> int:
             runs = {"solo": _as_measured(solo(n, r, s))}
             base_runs, dist_runs = pinned_in_turn(n, args.pairs, r, s, w)
             for kind, kind_runs in (("baseline_pinned", base_runs), ("processes_pinned", dist_runs)):
-                runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), []) for j in range(5))
+                runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), [])
+                                   for j in range(len(kind_runs[0])))
             for j, figure in enumerate(("env_steps", "updates")):
                 pair_keeps[figure][str(n)] = sandwiched([median(b[j]) for b in base_runs],
                                                         [median(d[j]) for d in dist_runs])
