@@ -26,10 +26,14 @@ pinned     baseline and processes, each side held to the same CPUs in both layou
            CPU and the router on any: most of the replay's work, drawing and gathering
            batches, is what the baseline's learner does on its own CPU; beside the actors
            it took their env steps for the learner's sampling (docs/benchmarks.md,
-           "Pipeline"). --pairs distributed runs, each between two baseline runs
-           (baseline, processes, baseline, ... baseline), and compared with the mean of the
-           two: a machine whose speed drifts over minutes (these VMs' do) would otherwise
-           count its drift between a baseline and the run after it as distribution.
+           "Pipeline"). Both layouts are up at once and run in turn (interleaved()), the
+           other paused whole with SIGSTOP: a baseline window, then --cycles times a
+           distributed window and a baseline window, each distributed window compared with
+           the mean of the two around it. These VMs' speed drifts within a minute by a
+           third or more; between two runs of a minute or two each, the drift counted as
+           distribution (pairs of runs, until 2026-12-20: docs/benchmarks.md). The windows
+           are short (interleaved()'s constants), so a paused stack misses no reply or
+           lease, and the ring is written through once, before the first.
            Unpinned (--unpinned), the kernel splits the cores between learning and acting
            differently in the two layouts (autogroup shares them by session, and the
            layouts have different sessions), and each ratio alone measures that split as
@@ -41,10 +45,10 @@ compose    the same stack through docker compose (--scale actor=N), with --compo
            images must build (docker/local-context.sh --wheel where no PyTorch index is
            reachable) and an engine must answer (DOCKER_HOST; else podman's API is started).
 
-Each figure is the median of --rounds spans (of every run's, for the pinned layouts). The
-target is ``keeps_of_baseline``: the median over the pinned distributed runs of each one's
-figure over its two baselines' (sandwiched()), env steps/s and updates/s both >= 0.9 (each
-run's in ``keeps_of_baseline_per_pair``).
+Each figure is the median of --rounds spans (of the windows, for the pinned layouts). The
+target is ``keeps_of_baseline``: the median over the pinned distributed windows of each
+one's figure over its two baseline windows' (sandwiched()), env steps/s and updates/s both
+>= 0.9 (each window's in ``keeps_of_baseline_per_cycle``).
 The final line is JSON.
 """
 from __future__ import annotations
@@ -75,6 +79,16 @@ TABLE_CAPACITY = 6000
 # The learner's log interval: each window costs it a metrics row, TensorBoard scalars and a
 # heap trim, so no shorter than the spans (10 s by default) need; dino up logs every 10 s.
 LOG_INTERVAL_S = "5"
+# interleaved(): the layouts run in turn, in windows of about the same length, short enough
+# for the paused stack to miss nothing: paused for a baseline window (SETTLE_S +
+# BASELINE_WINDOW_S), under the 5 s that the learner's requests for batches wait for a reply
+# and the 10 s of Zenoh's lease. Each window's figures start SETTLE_S after it resumes; the
+# learner logs a row, the counters of its windows, every ROW_INTERVAL_S (a row and its heap
+# trim took 0.5 ms, 1.1 at most, on 2026-12-21).
+SETTLE_S = 0.5
+BASELINE_WINDOW_S = 3.5
+STACK_WINDOW_S = 4.0
+ROW_INTERVAL_S = "1"
 
 
 # --- solo: the actor's loop, publishing nothing ---------------------------------------------
@@ -100,7 +114,10 @@ def _place(cpus: set[int] | None) -> None:
         os.sched_setaffinity(0, cpus)
 
 
-def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results) -> None:
+STEPS, EPISODES, UPDATES = range(3)  # the slots of a loop's counters in shared memory
+
+
+def _actor_loop(seed: int, cpus, counts, ready, done) -> None:
     _place(cpus)  # with its browser, as an actor service's browser is in its session
     import numpy as np
     import torch
@@ -116,18 +133,13 @@ def _solo_worker(seed: int, rounds: int, seconds: float, cpus, barrier, results)
                            dueling=LearnerSettings().dueling)
     try:
         obs, _ = env.reset(seed=seed)
-        for r in range(rounds):
-            barrier.wait(timeout=300)
-            n, episodes, start = 0, 0, time.perf_counter()
-            while True:
-                obs, _, terminated, truncated, _ = env.step(policy.act(obs))
-                n += 1
-                if terminated or truncated:
-                    obs, _ = env.reset()
-                    episodes += 1
-                if n % 8 == 0 and time.perf_counter() - start >= seconds:
-                    break
-            results.put(("steps", r, (n / (time.perf_counter() - start), n, episodes)))
+        ready.release()
+        while not done.is_set():
+            obs, _, terminated, truncated, _ = env.step(policy.act(obs))
+            counts[STEPS] += 1
+            if terminated or truncated:
+                obs, _ = env.reset()
+                counts[EPISODES] += 1
     finally:
         env.close()
 
@@ -140,7 +152,7 @@ def baseline_table():
     return random_table(TABLE_CAPACITY, -(-FrameRing.slots_for(TABLE_CAPACITY) // 32))
 
 
-def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None:
+def _learner_loop(cpus, counts, ready, done) -> None:
     """The plain learner loop (bench learner's), training flat out beside the solo actors."""
     _place(cpus)
     import numpy as np
@@ -152,50 +164,96 @@ def _learner_worker(rounds: int, seconds: float, cpus, barrier, results) -> None
     table = baseline_table()
     configure_torch(settings)
     trainer, rng = Trainer(settings), np.random.default_rng(0)
-    for r in range(rounds):
-        barrier.wait(timeout=300)
-        n, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds:
-            trainer.step(table.sample(settings.batch_size, rng, settings.n_step))
-            n += 1
-        results.put(("updates", r, n / (time.perf_counter() - start)))
+    ready.release()
+    while not done.is_set():
+        trainer.step(table.sample(settings.batch_size, rng, settings.n_step))
+        counts[UPDATES] += 1
+
+
+def _signal_sessions(pids: list[int], sig: int) -> None:
+    """``sig`` to the session each of ``pids`` leads, what it started (a browser) with it."""
+    for pid in pids:
+        os.killpg(pid, sig)
+
+
+class Loops:
+    """``n`` actor loops and, with ``learner``, the plain learner loop, each a process in a
+    session of its own that counts its work in shared memory, the parent reading the counters
+    over spans. pause() stops every session whole (the browsers too), resume() continues it."""
+
+    def __init__(self, n: int, learner: bool = False, pinned: bool = False) -> None:
+        ctx = mp.get_context("spawn")
+        cpus = role_cpus(pinned)
+        ready, self._done = ctx.Semaphore(0), ctx.Event()
+        loops = [(_actor_loop, (1 + i, cpus["actor"])) for i in range(n)]
+        if learner:
+            loops.append((_learner_loop, (cpus["learner"],)))
+        self._counts = [ctx.RawArray("q", 3) for _ in loops]
+        self._procs = [ctx.Process(target=target, args=(*args, counts, ready, self._done),
+                                   daemon=True)
+                       for (target, args), counts in zip(loops, self._counts)]
+        for p in self._procs:
+            p.start()
+        try:
+            deadline, started = time.monotonic() + 300, 0
+            while started < len(self._procs):  # each in its session (pause() signals it)
+                if ready.acquire(timeout=1):
+                    started += 1
+                elif not all(p.is_alive() for p in self._procs):
+                    raise RuntimeError("a baseline loop exited as it started")
+                elif time.monotonic() > deadline:
+                    raise RuntimeError("a baseline loop did not start in 300 s")
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> "Loops":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def counts(self) -> list[int]:
+        """Env steps, episodes ended and updates, summed over the loops."""
+        return [sum(c[slot] for c in self._counts) for slot in (STEPS, EPISODES, UPDATES)]
+
+    def span(self, seconds: float) -> tuple[float, float, float]:
+        """Env steps/s, updates/s and env steps per episode (per_episode()) over the next
+        ``seconds``."""
+        before, start = self.counts(), time.perf_counter()
+        time.sleep(seconds)
+        after, elapsed = self.counts(), time.perf_counter() - start
+        steps, episodes, updates = (a - b for a, b in zip(after, before))
+        return steps / elapsed, updates / elapsed, per_episode(steps, episodes)
+
+    def pause(self) -> None:
+        _signal_sessions([p.pid for p in self._procs], signal.SIGSTOP)
+
+    def resume(self) -> None:
+        _signal_sessions([p.pid for p in self._procs], signal.SIGCONT)
+
+    def close(self) -> None:
+        self._done.set()
+        for p in self._procs:
+            try:
+                os.killpg(p.pid, signal.SIGCONT)  # a stopped loop cannot see that it is done
+            except ProcessLookupError:
+                pass  # exited, or failed before its session began
+        for p in self._procs:
+            p.join(timeout=30)
+            if p.is_alive():
+                p.kill()
 
 
 def solo(n: int, rounds: int, seconds: float, learner: bool = False,
          pinned: bool = False) -> tuple[list[float], list[float], list[float]]:
-    """Summed steps/s of ``n`` actor loops running at once, one value per round; with
-    ``learner``, beside a plain learner loop training flat out, its updates/s; and the env
-    steps per episode ended in each round (per_episode())."""
-    ctx = mp.get_context("spawn")
-    results, barrier = ctx.Queue(), ctx.Barrier(n + learner)
-    cpus = role_cpus(pinned)
-    procs = [ctx.Process(target=_solo_worker,
-                         args=(1 + i, rounds, seconds, cpus["actor"], barrier, results),
-                         daemon=True) for i in range(n)]
-    if learner:
-        procs.append(ctx.Process(target=_learner_worker,
-                                 args=(rounds, seconds, cpus["learner"], barrier, results),
-                                 daemon=True))
-    for p in procs:
-        p.start()
-    try:
-        per_round, updates = [0.0] * rounds, [0.0] * rounds
-        steps_episodes = [[0, 0] for _ in range(rounds)]
-        for _ in range(len(procs) * rounds):
-            kind, r, value = results.get(timeout=300 + 2 * seconds)
-            if kind == "updates":
-                updates[r] = value
-            else:
-                rate, steps, episodes = value
-                per_round[r] += rate
-                steps_episodes[r][0] += steps
-                steps_episodes[r][1] += episodes
-        return per_round, updates, [per_episode(*se) for se in steps_episodes]
-    finally:
-        for p in procs:
-            p.join(timeout=30)
-            if p.is_alive():
-                p.kill()
+    """Summed env steps/s of ``n`` actor loops running at once, one value per span of
+    ``seconds``; with ``learner``, beside a plain learner loop training flat out, its
+    updates/s; and the env steps per episode ended in each span (per_episode())."""
+    with Loops(n, learner, pinned) as loops:
+        spans = [loops.span(seconds) for _ in range(rounds)]
+    steps, updates, lengths = zip(*spans)
+    return list(steps), list(updates), list(lengths)
 
 
 def per_episode(steps: int, episodes: int) -> float:
@@ -206,12 +264,12 @@ def per_episode(steps: int, episodes: int) -> float:
 
 
 def sandwiched(baselines: list[float], distributed: list[float]) -> list[float]:
-    """Each distributed run's figure over the mean of the baseline runs just before and just
-    after it, for runs made in the order baseline, distributed, baseline, ... baseline (one
-    baseline more than distributed runs): a drift of the machine's speed that is steady over
-    the three runs cancels."""
+    """Each distributed window's figure over the mean of the baseline windows just before
+    and just after it, for windows in the order baseline, distributed, baseline, ...
+    baseline (one baseline more than distributed): a drift of the machine's speed that is
+    steady over the three cancels."""
     if len(baselines) != len(distributed) + 1:
-        raise ValueError(f"{len(distributed)} distributed runs need {len(distributed) + 1} "
+        raise ValueError(f"{len(distributed)} distributed windows need {len(distributed) + 1} "
                          f"baselines around them, not {len(baselines)}")
     return [round(d / ((before + after) / 2), 3)
             for d, before, after in zip(distributed, baselines, baselines[1:]) if before + after]
@@ -247,105 +305,172 @@ class MetricsTail:
         return self._rows
 
 
-def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-            alive=lambda: True, training: bool = True,
-            fill: int = 0) -> tuple[list[float], ...]:
-    """Env steps/s, the learner's updates/s, samples per insert, the share of the time
-    the learner waited for batches and env steps per episode (per_episode()), over
-    ``rounds`` consecutive spans of ``seconds``, from the metrics rows ``rows()`` returns.
-
-    The first span starts once ``n`` actors are alive, steps grow, the replay has inserted
-    ``fill`` transitions and (``training``) the learner trains, or ``warmup_timeout_s`` has
-    passed; rows carry the learner's own clock.
-    """
+def warmed_up(rows, n: int, warmup_timeout_s: float, alive=lambda: True,
+              training: bool = True, fill: int = 0) -> dict:
+    """The first row at which ``n`` actors are alive, steps grow, the replay has inserted
+    ``fill`` transitions and (``training``) the learner trains, or the last row with the
+    actors stepping once ``warmup_timeout_s`` has passed."""
     deadline = time.monotonic() + warmup_timeout_s
-    start = None
-    while start is None:
+    while True:
         if not alive():
             raise RuntimeError("a service of the stack exited during warm-up")
         up = [r for r in rows() if r.get("actors_alive") == n and r.get("env_steps", 0) > 0]
         ready = up and (not training or up[-1].get("updates", 0) > 0) \
             and up[-1].get("transitions", 0) >= fill
         if up and (ready or time.monotonic() > deadline):
-            start = up[-1]
-        elif time.monotonic() > deadline + 120:
+            return up[-1]
+        if time.monotonic() > deadline + 120:
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {rows()[-2:]}")
-        else:
-            time.sleep(0.5)
-    rates, updates, ratios, waits, lengths = [], [], [], [], []
-    while len(rates) < rounds:
+        time.sleep(0.5)
+
+
+def between(start: dict, end: dict) -> tuple[float, ...]:
+    """Env steps/s, the learner's updates/s, samples per insert, the share of the time the
+    learner waited for batches and env steps per episode (per_episode()) from metrics row
+    ``start`` to row ``end``; rows carry the learner's own clock."""
+    span = end["time"] - start["time"]
+    steps = end["env_steps"] - start["env_steps"]
+    inserted = end.get("transitions", 0) - start.get("transitions", 0)
+    sampled = end.get("replay_sampled", 0) - start.get("replay_sampled", 0)
+    return (steps / span, (end.get("updates", 0) - start.get("updates", 0)) / span,
+            sampled / inserted if inserted > 0 else 0.0,
+            (end.get("batch_wait_s", 0) - start.get("batch_wait_s", 0)) / span,
+            per_episode(steps, end.get("episodes", 0) - start.get("episodes", 0)))
+
+
+def measure(rows, n: int, rounds: int, seconds: float, warmup_timeout_s: float,
+            alive=lambda: True, training: bool = True,
+            fill: int = 0) -> tuple[list[float], ...]:
+    """The figures of between() over ``rounds`` consecutive spans of ``seconds``, from the
+    metrics rows ``rows()`` returns, the first starting once warmed_up(); one list each."""
+    start = warmed_up(rows, n, warmup_timeout_s, alive, training, fill)
+    spans = []
+    while len(spans) < rounds:
         time.sleep(0.5)
         if not alive():
             raise RuntimeError("a service of the stack exited")
         later = [r for r in rows() if r["time"] >= start["time"] + seconds]
         if later:
-            end = later[0]
-            span = end["time"] - start["time"]
-            rates.append((end["env_steps"] - start["env_steps"]) / span)
-            updates.append((end.get("updates", 0) - start.get("updates", 0)) / span)
-            inserted = end.get("transitions", 0) - start.get("transitions", 0)
-            sampled = end.get("replay_sampled", 0) - start.get("replay_sampled", 0)
-            ratios.append(sampled / inserted if inserted > 0 else 0.0)
-            waits.append((end.get("batch_wait_s", 0) - start.get("batch_wait_s", 0)) / span)
-            lengths.append(per_episode(end["env_steps"] - start["env_steps"],
-                                       end.get("episodes", 0) - start.get("episodes", 0)))
-            start = end
-    return rates, updates, ratios, waits, lengths
+            spans.append(between(start, later[0]))
+            start = later[0]
+    return tuple(list(figure) for figure in zip(*spans))
 
 
-def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
-              training: bool = True, shipped: bool = False,
-              pinned: bool = False) -> tuple[list[float], ...]:
-    """Env steps/s, updates/s, samples per insert, batch waits and steps per episode of
-    spans (measure()).
+def within(rows: list[dict], since: float, until: float) -> tuple[float, ...]:
+    """between() the first and the last of ``rows`` logged from ``since`` to ``until``."""
+    inside = [r for r in rows if since <= r["time"] <= until]
+    if len(inside) < 2:
+        raise RuntimeError(f"the learner logged {len(inside)} row(s) from {since:.1f} to "
+                           f"{until:.1f}: it is stuck, or its rows are further apart")
+    return between(inside[0], inside[-1])
+
+
+class Stack:
+    """`dino router`, `dino replay` (rate limiting off: --samples-per-insert 0; the baseline
+    table's capacity), `dino learner` and ``n`` `dino actor` processes, each a session of
+    its own.
     ``training=False``: the replay never holds enough to serve a batch (its min size is out
     of reach), so the learner takes no gradient step: the pipeline's cost alone.
-    ``shipped``: the replay's default rate limiter, as `dino up` runs it (else off, the
-    learner free-running). ``pinned``: the learner, the replay and the actors on the CPUs
-    of role_cpus. Not shipped, the replay keeps the baseline table's capacity,
-    and the spans start once its ring is full."""
-    cpus = role_cpus(pinned)
-    router, run = free_endpoint(), f"bench-pipeline-{n}"
-    with tempfile.TemporaryDirectory(prefix="dino-bench-") as runs:
+    ``shipped``: the replay's default rate limiter and capacity, as `dino up` runs it (else
+    the learner free-running, and warm_up() waits for the ring to be written through).
+    ``pinned``: the learner, the replay and the actors on the CPUs of role_cpus.
+    ``log_interval_s``: the learner's, which its metrics rows (the counters read) follow."""
+
+    def __init__(self, n: int, training: bool = True, shipped: bool = False,
+                 pinned: bool = False, log_interval_s: str = LOG_INTERVAL_S) -> None:
+        cpus = role_cpus(pinned)
+        router, run = free_endpoint(), f"bench-pipeline-{n}"
+        self.n, self.training = n, training
+        self._runs = tempfile.TemporaryDirectory(prefix="dino-bench-")
+        runs = self._runs.name
         common = ["--router", router, "--run", run]
         idle = [] if training else ["--min-size", str(NEVER)]
         # Frames are written to every slot once: transitions are fewer than frames.
-        fill = 0 if shipped else FrameRing.slots_for(TABLE_CAPACITY)
+        self.fill = 0 if shipped else FrameRing.slots_for(TABLE_CAPACITY)
         replay_flags = [] if shipped else ["--samples-per-insert", "0",
                                            "--capacity", str(TABLE_CAPACITY)]
         # Authenticated, with the router's access control, as dino up runs them.
         secrets = secrets_dir(runs, run)
         ensure_secrets(secrets, [f"bench-{i}" for i in range(n)])
-        procs = [spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
-                 spawn("replay", *common, "--runs-dir", runs, *replay_flags,
-                       "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay"),
-                       cpus=cpus["replay"]),
-                 spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", LOG_INTERVAL_S,
-                       "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
-        procs += [spawn("actor", *common, "--id", f"bench-{i}",
-                        "--credentials", str(secrets / actor_user(f"bench-{i}")),
-                        cpus=cpus["actor"]) for i in range(n)]
-        metrics = Path(runs) / run / "metrics.jsonl"
-        try:
-            return measure(MetricsTail(metrics), n, rounds, seconds, warmup_timeout_s,
-                           alive=lambda: all(p.poll() is None for p in procs), training=training,
-                           fill=fill)
-        finally:
-            stop(*reversed(procs))
+        self._procs = [
+            spawn("router", "--listen", router, "--run", run, "--users", str(secrets / USERS)),
+            spawn("replay", *common, "--runs-dir", runs, *replay_flags,
+                  "--snapshot-interval-s", "0", *idle, "--credentials", str(secrets / "replay"),
+                  cpus=cpus["replay"]),
+            spawn("learner", *common, "--runs-dir", runs, "--log-interval-s", log_interval_s,
+                  "--credentials", str(secrets / "learner"), cpus=cpus["learner"])]
+        self._procs += [spawn("actor", *common, "--id", f"bench-{i}",
+                              "--credentials", str(secrets / actor_user(f"bench-{i}")),
+                              cpus=cpus["actor"]) for i in range(n)]
+        self.rows = MetricsTail(Path(runs) / run / "metrics.jsonl")
+
+    def __enter__(self) -> "Stack":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.resume()  # a stopped service cannot stop
+        stop(*reversed(self._procs))
+        self._runs.cleanup()
+
+    def alive(self) -> bool:
+        return all(p.poll() is None for p in self._procs)
+
+    def warm_up(self, warmup_timeout_s: float) -> dict:
+        return warmed_up(self.rows, self.n, warmup_timeout_s, self.alive, self.training,
+                         self.fill)
+
+    def measure(self, rounds: int, seconds: float,
+                warmup_timeout_s: float) -> tuple[list[float], ...]:
+        return measure(self.rows, self.n, rounds, seconds, warmup_timeout_s, self.alive,
+                       self.training, self.fill)
+
+    def pause(self) -> None:
+        """Stops the actors first, the router last: no service is left sending to one that
+        has stopped (Zenoh holds a sender back while a receiver stalls)."""
+        _signal_sessions([p.pid for p in reversed(self._procs)], signal.SIGSTOP)
+
+    def resume(self) -> None:
+        _signal_sessions([p.pid for p in self._procs if p.poll() is None], signal.SIGCONT)
 
 
-def pinned_in_turn(n: int, pairs: int, rounds: int, seconds: float,
-                   warmup_timeout_s: float) -> tuple[list[tuple], list[tuple]]:
-    """``pairs`` pinned distributed runs, each between two pinned baseline runs
-    (sandwiched()): the baseline runs, then the distributed ones."""
-    def baseline() -> tuple[list[float], ...]:
-        return _as_measured(solo(n, rounds, seconds, learner=True, pinned=True))
+def processes(n: int, rounds: int, seconds: float, warmup_timeout_s: float,
+              training: bool = True, shipped: bool = False,
+              pinned: bool = False) -> tuple[list[float], ...]:
+    """Stack.measure() of a Stack of its own."""
+    with Stack(n, training, shipped, pinned) as stack:
+        return stack.measure(rounds, seconds, warmup_timeout_s)
 
-    base_runs, dist_runs = [baseline()], []
-    for _ in range(pairs):
-        dist_runs.append(processes(n, rounds, seconds, warmup_timeout_s, pinned=True))
-        base_runs.append(baseline())
-    return base_runs, dist_runs
+
+def interleaved(n: int, cycles: int, warmup_timeout_s: float) -> tuple[list[tuple], list[tuple]]:
+    """The pinned Stack and the pinned baseline's Loops up at once and running in turn, the
+    other one paused: a baseline window, then ``cycles`` times a distributed window and a
+    baseline window. Returns the baseline windows' figures (Loops.span()) and the
+    distributed windows' (within()). The loops start once the stack is warm, beside it:
+    paused through its warm-up, a browser would miss its step timeout."""
+    with Stack(n, pinned=True, log_interval_s=ROW_INTERVAL_S) as stack:
+        stack.warm_up(warmup_timeout_s)
+        with Loops(n, learner=True, pinned=True) as loops:
+
+            def baseline_window() -> tuple[float, float, float]:
+                stack.pause()
+                loops.resume()
+                time.sleep(SETTLE_S)
+                figures = loops.span(BASELINE_WINDOW_S)
+                loops.pause()
+                stack.resume()
+                return figures
+
+            base, windows = [baseline_window()], []
+            for _ in range(cycles):
+                since = time.time() + SETTLE_S
+                time.sleep(SETTLE_S + STACK_WINDOW_S)
+                windows.append((since, time.time()))
+                if not stack.alive():
+                    raise RuntimeError("a service of the stack exited")
+                base.append(baseline_window())
+            time.sleep(2 * float(ROW_INTERVAL_S))  # the last window's rows are written
+            rows = stack.rows()
+            return base, [within(rows, since, until) for since, until in windows]
 
 
 # --- the compose stack -----------------------------------------------------------------------
@@ -445,9 +570,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="length of one span")
     parser.add_argument("--warmup-timeout-s", type=float, default=60.0,
                         help="longest wait for the learner to start training before measuring")
-    parser.add_argument("--pairs", type=int, default=3,
-                        help="pinned distributed runs, each between two baseline runs: the "
-                             "target is the median of each one's ratio to the two")
+    parser.add_argument("--cycles", type=int, default=30,
+                        help="pinned distributed windows, each between two baseline windows: "
+                             "the target is the median of each one's ratio to the two")
     parser.add_argument("--unpinned", action="store_true",
                         help="measure both layouts unpinned too (the kernel's own split)")
     parser.add_argument("--compose", action="store_true", help="measure the compose stack too")
@@ -466,18 +591,17 @@ def main(argv: list[str] | None = None) -> int:
     ratio: dict[str, dict] = {k: {} for k in kinds}
     wait: dict[str, dict] = {k: {} for k in kinds}
     length: dict[str, dict] = {k: {} for k in kinds}
-    pair_keeps: dict[str, dict] = {"env_steps": {}, "updates": {}}
+    cycle_keeps: dict[str, dict] = {"env_steps": {}, "updates": {}}
     try:
         for n in counts:
             r, s, w = args.rounds, args.seconds, args.warmup_timeout_s
             runs = {"solo": _as_measured(solo(n, r, s))}
-            base_runs, dist_runs = pinned_in_turn(n, args.pairs, r, s, w)
-            for kind, kind_runs in (("baseline_pinned", base_runs), ("processes_pinned", dist_runs)):
-                runs[kind] = tuple(sum((list(run[j]) for run in kind_runs), [])
-                                   for j in range(len(kind_runs[0])))
+            base, dist = interleaved(n, args.cycles, w)
+            runs["baseline_pinned"] = _as_measured(tuple(list(f) for f in zip(*base)))
+            runs["processes_pinned"] = tuple(list(f) for f in zip(*dist))
             for j, figure in enumerate(("env_steps", "updates")):
-                pair_keeps[figure][str(n)] = sandwiched([median(b[j]) for b in base_runs],
-                                                        [median(d[j]) for d in dist_runs])
+                cycle_keeps[figure][str(n)] = sandwiched([b[j] for b in base],
+                                                         [d[j] for d in dist])
             if args.unpinned:
                 runs["baseline"] = _as_measured(solo(n, r, s, learner=True))
                 runs["processes"] = processes(n, r, s, w)
@@ -497,7 +621,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bench pipeline: {n} actor(s): " + ", ".join(
                 f"{k} {median(v):.1f} steps/s {[round(x, 1) for x in v]}"
                 + (f" ({median(u):.1f} updates/s)" if any(u) else "")
-                for k, (v, u, *_) in runs.items()) + f"; pinned pairs keep {pair_keeps}",
+                for k, (v, u, *_) in runs.items()) + f"; pinned, each window keeps {cycle_keeps}",
                 file=sys.stderr)
     finally:
         if compose is not None:
@@ -508,6 +632,8 @@ def main(argv: list[str] | None = None) -> int:
 
     emit({"bench": "pipeline", "unit": "env steps/s, all actors together; updates/s of the learner",
           "rounds": args.rounds, "seconds": args.seconds, "epsilon": EPSILON,
+          "cycles": args.cycles, "window_s": {"baseline": BASELINE_WINDOW_S,
+                                              "distributed": STACK_WINDOW_S, "settle": SETTLE_S},
           "env_steps_per_s": {k: v or None for k, v in steps.items()},
           "updates_per_s": {k: v or None for k, v in updates.items()},
           "samples_per_insert": {k: v or None for k, v in ratio.items()},
@@ -520,8 +646,8 @@ def main(argv: list[str] | None = None) -> int:
           # The target: the distributed system keeps >= 90% of the same work done in one
           # place on the same machine, env steps and updates both, each side on the same CPUs.
           "keeps_of_baseline": {f: {n: median(v) for n, v in per_n.items()}
-                                for f, per_n in pair_keeps.items()},
-          "keeps_of_baseline_per_pair": pair_keeps,
+                                for f, per_n in cycle_keeps.items()},
+          "keeps_of_baseline_per_cycle": cycle_keeps,
           "keeps_of_baseline_unpinned": {"env_steps": share(steps, "processes", "baseline"),
                                          "updates": share(updates, "processes", "baseline")},
           "pinned_cpus": {k: sorted(v) for k, v in role_cpus(True).items() if v},

@@ -1,9 +1,13 @@
 """dino bench pipeline's spans: counters over the learner's metrics rows, after a warm-up
-that waits for the replay's ring to fill; and its ratios to the baselines around each run
-(pure logic: synthetic rows, no service)."""
+that waits for the replay's ring to fill, or within the windows in which the stack ran; its
+ratios to the baselines around each run (pure logic: synthetic rows, no service); and the
+baseline's loops, paused and resumed."""
+import time
+
 import pytest
 
-from bench.pipeline import TABLE_CAPACITY, baseline_table, measure, per_episode, sandwiched
+from bench.pipeline import (TABLE_CAPACITY, Loops, baseline_table, measure, per_episode,
+                            sandwiched, within)
 from replay.storage import FrameRing
 
 FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
@@ -59,15 +63,37 @@ def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_
     assert table.size >= 0.99 * TABLE_CAPACITY
 
 
-def test_each_distributed_run_is_compared_with_the_baselines_on_both_sides():
+def test_each_distributed_window_is_compared_with_the_baselines_on_both_sides():
     # A machine slowing steadily (baselines 100, 90, 80) and a distributed system that keeps
     # 0.95 of it: against the baseline before it alone, each run would seem to keep 0.90.
     assert sandwiched([100.0, 90.0, 80.0], [0.95 * 95, 0.95 * 85]) == [0.95, 0.95]
     assert sandwiched([10.0, 0.0, 0.0], [5.0, 5.0]) == [1.0]  # no baseline: no ratio
-    with pytest.raises(ValueError, match="2 distributed runs need 3 baselines"):
+    with pytest.raises(ValueError, match="2 distributed windows need 3 baselines"):
         sandwiched([100.0, 90.0], [95.0, 85.0])
 
 
 def test_steps_per_episode_counts_a_span_without_an_ended_episode_as_one():
     assert per_episode(900, 3) == 300.0
     assert per_episode(900, 0) == 900.0  # a lower bound: the episode is still going
+
+
+def test_a_window_spans_the_first_and_last_rows_logged_inside_it():
+    rows = _rows()
+    # Rows 10-14 (times 110-114) lie inside: 400 env steps and 20 updates a second.
+    rates, updates, _, _, lengths = within(rows, since=109.5, until=114.5)
+    assert (rates, updates, lengths) == (400.0, 20.0, 200.0)
+    with pytest.raises(RuntimeError, match="logged 1 row"):
+        within(rows, since=109.5, until=110.5)
+
+
+def test_a_paused_loop_does_no_work_until_it_is_resumed():
+    with Loops(0, learner=True) as loops:
+        loops.span(0.5)  # its first steps
+        loops.pause()
+        time.sleep(0.2)  # stopped as it is next scheduled
+        before = loops.counts()
+        time.sleep(1.0)
+        assert loops.counts() == before
+        loops.resume()
+        _, updates, _ = loops.span(1.0)
+        assert updates > 0
