@@ -66,6 +66,9 @@ import time
 from pathlib import Path
 
 from proto.access import USERS, actor_user, ensure_secrets, secrets_dir
+from proto.keys import Keys
+from proto.messages import ActorStatus
+from proto.transport import Rejections, defended, open_client
 from replay.storage import FrameRing
 
 from .common import emit, free_endpoint, median, spawn, stop
@@ -365,6 +368,25 @@ def within(rows: list[dict], since: float, until: float) -> tuple[float, ...]:
     return between(inside[0], inside[-1])
 
 
+def status_rate(statuses: list[tuple[float, str, int]], n: int, since: float,
+                until: float) -> float:
+    """Env steps/s of ``n`` actors from ``since`` to ``until``, each actor's from the first
+    to the last of its ``statuses`` (time received, actor, env steps) in that time, summed.
+    A metrics row holds the env steps of each actor's latest status; in a window that starts
+    as the stack resumes, the learner's rows and the actors' statuses start together, the
+    rows a little later each time (each waits for a gradient step to end), so rows would
+    count a second of statuses per row interval: 2-5 % too few env steps."""
+    per_actor: dict[str, list[tuple[float, int]]] = {}
+    for received, actor, steps in statuses:
+        if since <= received <= until:
+            per_actor.setdefault(actor, []).append((received, steps))
+    heard = [s for s in per_actor.values() if len(s) >= 2]
+    if len(heard) < n:
+        raise RuntimeError(f"{len(heard)} of {n} actors sent two statuses from {since:.1f} "
+                           f"to {until:.1f}")
+    return sum((s[-1][1] - s[0][1]) / (s[-1][0] - s[0][0]) for s in heard)
+
+
 class Stack:
     """`dino router`, `dino replay` (rate limiting off: --samples-per-insert 0; the baseline
     table's capacity), `dino learner` and ``n`` `dino actor` processes, each a session of
@@ -403,17 +425,31 @@ class Stack:
                               "--credentials", str(secrets / actor_user(f"bench-{i}")),
                               cpus=cpus["actor"]) for i in range(n)]
         self.rows = MetricsTail(Path(runs) / run / "metrics.jsonl")
+        self.statuses: list[tuple[float, str, int]] = []  # with listen()
+        self._router, self._run, self._secrets, self._session = router, run, secrets, None
 
     def __enter__(self) -> "Stack":
         return self
 
     def __exit__(self, *exc) -> None:
         self.resume()  # a stopped service cannot stop
+        if self._session is not None:
+            self._session.close()
         stop(*reversed(self._procs))
         self._runs.cleanup()
 
     def alive(self) -> bool:
         return all(p.poll() is None for p in self._procs)
+
+    def listen(self) -> None:
+        """From now on, each actor's status as it arrives (the time, the actor, its env
+        steps) in ``statuses``: heard as the learner hears them, with the learner's user."""
+        def heard(msg: ActorStatus, _where: str) -> None:
+            self.statuses.append((time.time(), msg.actor, msg.env_steps))
+
+        self._session = open_client(self._router, credentials=str(self._secrets / "learner"))
+        self._session.declare_subscriber(Keys(self._run).all_actor_status,
+                                         defended(ActorStatus, heard, Rejections("bench")))
 
     def warm_up(self, warmup_timeout_s: float) -> dict:
         return warmed_up(self.rows, self.n, warmup_timeout_s, self.alive, self.training,
@@ -445,10 +481,12 @@ def interleaved(n: int, cycles: int, warmup_timeout_s: float) -> tuple[list[tupl
     """The pinned Stack and the pinned baseline's Loops up at once and running in turn, the
     other one paused: a baseline window, then ``cycles`` times a distributed window and a
     baseline window. Returns the baseline windows' figures (Loops.span()) and the
-    distributed windows' (within()). The loops start once the stack is warm, beside it:
-    paused through its warm-up, a browser would miss its step timeout."""
+    distributed windows' (within(), the env steps from the actors' statuses: status_rate()).
+    The loops start once the stack is warm, beside it: paused through its warm-up, a
+    browser would miss its step timeout."""
     with Stack(n, pinned=True, log_interval_s=ROW_INTERVAL_S) as stack:
         stack.warm_up(warmup_timeout_s)
+        stack.listen()
         with Loops(n, learner=True, pinned=True) as loops:
 
             def baseline_window() -> tuple[float, float, float]:
@@ -470,7 +508,8 @@ def interleaved(n: int, cycles: int, warmup_timeout_s: float) -> tuple[list[tupl
                 base.append(baseline_window())
             time.sleep(2 * float(ROW_INTERVAL_S))  # the last window's rows are written
             rows = stack.rows()
-            return base, [within(rows, since, until) for since, until in windows]
+            return base, [(status_rate(stack.statuses, n, since, until),
+                           *within(rows, since, until)[1:]) for since, until in windows]
 
 
 # --- the compose stack -----------------------------------------------------------------------

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from bench.pipeline import (TABLE_CAPACITY, Loops, baseline_table, measure, per_episode,
-                            sandwiched, within)
+                            sandwiched, status_rate, within)
 from replay.storage import FrameRing
 
 FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
@@ -84,6 +84,15 @@ def test_a_window_spans_the_first_and_last_rows_logged_inside_it():
     assert (rates, updates, lengths) == (400.0, 20.0, 200.0)
     with pytest.raises(RuntimeError, match="logged 1 row"):
         within(rows, since=109.5, until=110.5)
+
+
+def test_a_window_counts_each_actors_env_steps_between_its_own_statuses():
+    # Actor a: 100 env steps a second, statuses at 10.0-14.0; actor b: 50 a second, from 10.5.
+    statuses = [(10.0 + t, "a", 1000 + 100 * t) for t in range(5)]
+    statuses += [(10.5 + t, "b", 500 + 50 * t) for t in range(5)]
+    assert status_rate(statuses, 2, since=10.2, until=14.6) == 150.0  # a: 11-14, b: 10.5-14.5
+    with pytest.raises(RuntimeError, match="1 of 2 actors"):
+        status_rate(statuses, 2, since=10.2, until=11.6)  # a: 11.0 alone; b: 10.5, 11.5
 
 
 def test_a_paused_loop_does_no_work_until_it_is_resumed():
