@@ -2,7 +2,7 @@
 distributed system, against the same work done in one place, measured in the same run.
 
 solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
-           (actor.env) stepped by the actor's EpsilonGreedy chooser (actor.service; epsilon
+           (actor.env, with the actor service's defaults) stepped by its EpsilonGreedy chooser (actor.service; epsilon
            0.1 as an actor starts) over the learner's default network (dueling) with its
            initial weights; steps/s summed over the N.
 baseline   the same N loops beside a plain in-process learner loop (random batches from a
@@ -32,8 +32,9 @@ pinned     baseline and processes, each side held to the same CPUs in both layou
            the mean of the two around it. These VMs' speed drifts within a minute by a
            third or more; between two runs of a minute or two each, the drift counted as
            distribution (pairs of runs, until 2026-12-20: docs/benchmarks.md). The windows
-           are short (interleaved()'s constants), so a paused stack misses no reply or
-           lease, and the ring is written through once, before the first.
+           are short (SETTLE_S and the window lengths beside it), so a paused stack misses
+           no reply or lease, and the ring is written through once, before the first; a
+           distributed window's env steps come from the actors' statuses (status_rate()).
            Unpinned (--unpinned), the kernel splits the cores between learning and acting
            differently in the two layouts (autogroup shares them by session, and the
            layouts have different sessions), and each ratio alone measures that split as
@@ -127,10 +128,13 @@ def _actor_loop(seed: int, cpus, counts, ready, done) -> None:
 
     from actor.env import ChromeDinoEnv
     from actor.service import EpsilonGreedy
+    from actor.settings import ActorSettings
     from learner.settings import LearnerSettings
 
     torch.set_num_threads(1)
-    env = ChromeDinoEnv()
+    actor = ActorSettings()  # the game as the actor service plays it (3 actions, not 2)
+    env = ChromeDinoEnv(frame_skip=actor.frame_skip, n_actions=actor.n_actions,
+                        max_steps=actor.max_steps or None, transport=actor.transport)
     # The network the distributed actors act with: the learner's (dueling by default).
     policy = EpsilonGreedy(int(env.action_space.n), EPSILON, np.random.default_rng(seed),
                            dueling=LearnerSettings().dueling)
