@@ -92,6 +92,7 @@ LOG_INTERVAL_S = "5"
 SETTLE_S = 0.5
 BASELINE_WINDOW_S = 3.5
 STACK_WINDOW_S = 4.0
+KEEP_UP_S = 8.0  # through the stack's warm-up, the longest the loops stay paused
 ROW_INTERVAL_S = "1"
 
 
@@ -313,10 +314,10 @@ class MetricsTail:
 
 
 def warmed_up(rows, n: int, warmup_timeout_s: float, alive=lambda: True,
-              training: bool = True, fill: int = 0) -> dict:
+              training: bool = True, fill: int = 0, wait=lambda: time.sleep(0.5)) -> dict:
     """The first row at which ``n`` actors are alive, steps grow, the replay has inserted
     ``fill`` transitions and (``training``) the learner trains, or the last row with the
-    actors stepping once ``warmup_timeout_s`` has passed."""
+    actors stepping once ``warmup_timeout_s`` has passed; ``wait()`` between two looks."""
     deadline = time.monotonic() + warmup_timeout_s
     while True:
         if not alive():
@@ -328,7 +329,7 @@ def warmed_up(rows, n: int, warmup_timeout_s: float, alive=lambda: True,
             return up[-1]
         if time.monotonic() > deadline + 120:
             raise RuntimeError(f"{n} actor(s) never stepped; last rows: {rows()[-2:]}")
-        time.sleep(0.5)
+        wait()
 
 
 def between(start: dict, end: dict) -> tuple[float, ...]:
@@ -455,9 +456,9 @@ class Stack:
         self._session.declare_subscriber(Keys(self._run).all_actor_status,
                                          defended(ActorStatus, heard, Rejections("bench")))
 
-    def warm_up(self, warmup_timeout_s: float) -> dict:
+    def warm_up(self, warmup_timeout_s: float, wait=lambda: time.sleep(0.5)) -> dict:
         return warmed_up(self.rows, self.n, warmup_timeout_s, self.alive, self.training,
-                         self.fill)
+                         self.fill, wait)
 
     def measure(self, rounds: int, seconds: float,
                 warmup_timeout_s: float) -> tuple[list[float], ...]:
@@ -486,21 +487,32 @@ def interleaved(n: int, cycles: int, warmup_timeout_s: float) -> tuple[list[tupl
     other one paused: a baseline window, then ``cycles`` times a distributed window and a
     baseline window. Returns the baseline windows' figures (Loops.span()) and the
     distributed windows' (within(), the env steps from the actors' statuses: status_rate()).
-    The loops start once the stack is warm, beside it: paused through its warm-up, a
-    browser would miss its step timeout."""
-    with Stack(n, pinned=True, log_interval_s=ROW_INTERVAL_S) as stack:
-        stack.warm_up(warmup_timeout_s)
-        stack.listen()
-        with Loops(n, learner=True, pinned=True) as loops:
+    The loops start first, alone (browsers starting beside 4 running actors timed out), and
+    run for SETTLE_S every KEEP_UP_S through the stack's warm-up: a browser paused through
+    all of it would miss its step timeout."""
+    with Loops(n, learner=True, pinned=True) as loops:
+        loops.pause()
+        with Stack(n, pinned=True, log_interval_s=ROW_INTERVAL_S) as stack:
 
-            def baseline_window() -> tuple[float, float, float]:
+            def baseline_window(seconds: float = BASELINE_WINDOW_S) -> tuple[float, float, float]:
                 stack.pause()
                 loops.resume()
                 time.sleep(SETTLE_S)
-                figures = loops.span(BASELINE_WINDOW_S)
+                figures = loops.span(seconds)
                 loops.pause()
                 stack.resume()
                 return figures
+
+            kept_up = [time.monotonic()]
+
+            def keep_loops_up() -> None:
+                time.sleep(0.5)
+                if time.monotonic() - kept_up[0] > KEEP_UP_S:
+                    baseline_window(0.0)
+                    kept_up[0] = time.monotonic()
+
+            stack.warm_up(warmup_timeout_s, keep_loops_up)
+            stack.listen()
 
             base, windows = [baseline_window()], []
             for _ in range(cycles):
