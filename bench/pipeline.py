@@ -2,9 +2,9 @@
 distributed system, against the same work done in one place, measured in the same run.
 
 solo       N processes at once, each the actor's loop with nothing published: ChromeDinoEnv
-           (actor.env, with the actor service's defaults) stepped by its EpsilonGreedy chooser (actor.service; epsilon
-           0.1 as an actor starts) over the learner's default network (dueling) with its
-           initial weights; steps/s summed over the N.
+           (actor.env, with the actor service's defaults) stepped by its EpsilonGreedy
+           chooser (actor.service; epsilon 0.1 as an actor starts) over the learner's default
+           network (dueling) with its initial weights; steps/s summed over the N.
 baseline   the same N loops beside a plain in-process learner loop (random batches from a
            full local replay table of TABLE_CAPACITY, the learner's default network, batch
            and threads) training flat out: the same work as the distributed system, in one
