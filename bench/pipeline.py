@@ -35,6 +35,12 @@ pinned     baseline and processes, each side held to the same CPUs in both layou
            are short (SETTLE_S and the window lengths beside it), so a paused stack misses
            no reply or lease, and the ring is written through once, before the first; a
            distributed window's env steps come from the actors' statuses (status_rate()).
+           The baseline's actor loops act as the stack's actors do (Loops' follow): before
+           each baseline window they take the newest weights the stack's actors took and
+           the epsilon they act with. With the initial weights and EPSILON they ended
+           episodes after about 103 steps where the stack's, trained, went 235-257 steps,
+           into a faster game whose frames cost the browser about 12 % more each
+           (docs/benchmarks.md, "The baseline's actors play the stack's policy").
            Unpinned (--unpinned), the kernel splits the cores between learning and acting
            differently in the two layouts (autogroup shares them by session, and the
            layouts have different sessions), and each ratio alone measures that split as
@@ -66,7 +72,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from proto.access import USERS, actor_user, ensure_secrets, secrets_dir
+from proto.access import SHARED_ACTOR, USERS, actor_user, ensure_secrets, secrets_dir
 from proto.keys import Keys
 from proto.messages import ActorStatus
 from proto.transport import Rejections, defended, open_client
@@ -119,10 +125,14 @@ def _place(cpus: set[int] | None) -> None:
         os.sched_setaffinity(0, cpus)
 
 
-STEPS, EPISODES, UPDATES = range(3)  # the slots of a loop's counters in shared memory
+# The slots of a loop's counters in shared memory; VERSION: the weights version an actor
+# loop acts with (0: the initial weights).
+STEPS, EPISODES, UPDATES, VERSION = range(4)
 
 
-def _actor_loop(seed: int, cpus, counts, ready, done) -> None:
+def _actor_loop(seed: int, cpus, followed, counts, ready, done) -> None:
+    """``followed``: None, or a Followed's (path, version, epsilon): whenever the version
+    moves, act with the weights in the file and that epsilon, as an actor takes new ones."""
     _place(cpus)  # with its browser, as an actor service's browser is in its session
     import numpy as np
     import torch
@@ -131,6 +141,7 @@ def _actor_loop(seed: int, cpus, counts, ready, done) -> None:
     from actor.service import EpsilonGreedy
     from actor.settings import ActorSettings
     from learner.settings import LearnerSettings
+    from proto.messages import Weights, decode
 
     torch.set_num_threads(1)
     actor = ActorSettings()  # the game as the actor service plays it (3 actions, not 2)
@@ -139,10 +150,17 @@ def _actor_loop(seed: int, cpus, counts, ready, done) -> None:
     # The network the distributed actors act with: the learner's (dueling by default).
     policy = EpsilonGreedy(int(env.action_space.n), EPSILON, np.random.default_rng(seed),
                            dueling=LearnerSettings().dueling)
+    seen = 0
     try:
         obs, _ = env.reset(seed=seed)
         ready.release()
         while not done.is_set():
+            if followed is not None and followed[1].value != seen:
+                seen = followed[1].value
+                policy.offer(decode(Path(followed[0]).read_bytes(), Weights))
+                policy.refresh()
+                policy.epsilon = followed[2].value
+                counts[VERSION] = policy.version
             obs, _, terminated, truncated, _ = env.step(policy.act(obs))
             counts[STEPS] += 1
             if terminated or truncated:
@@ -184,19 +202,48 @@ def _signal_sessions(pids: list[int], sig: int) -> None:
         os.killpg(pid, sig)
 
 
+class Followed:
+    """A policy for actor loops to follow, in shared memory and a file: the newest weights
+    (a Weights payload), the epsilon to act with, and a version that moves with each."""
+
+    def __init__(self, ctx) -> None:
+        self._folder = tempfile.TemporaryDirectory(prefix="dino-bench-weights-")
+        self.path = str(Path(self._folder.name) / "weights.msgpack")
+        self.version, self.epsilon = ctx.RawValue("q", 0), ctx.RawValue("d", EPSILON)
+
+    def shared(self) -> tuple:
+        """What an actor loop is given."""
+        return self.path, self.version, self.epsilon
+
+    def set(self, payload: bytes, epsilon: float) -> None:
+        """Only while the loops are paused: they read the file when the version moves."""
+        Path(self.path + ".new").write_bytes(payload)
+        os.replace(self.path + ".new", self.path)
+        self.epsilon.value = epsilon
+        self.version.value += 1
+
+    def close(self) -> None:
+        self._folder.cleanup()
+
+
 class Loops:
     """``n`` actor loops and, with ``learner``, the plain learner loop, each a process in a
     session of its own that counts its work in shared memory, the parent reading the counters
-    over spans. pause() stops every session whole (the browsers too), resume() continues it."""
+    over spans. pause() stops every session whole (the browsers too), resume() continues it.
+    With ``follow``, the actor loops act with the policy given to follow() (else with the
+    network's initial weights and EPSILON)."""
 
-    def __init__(self, n: int, learner: bool = False, pinned: bool = False) -> None:
+    def __init__(self, n: int, learner: bool = False, pinned: bool = False,
+                 follow: bool = False) -> None:
         ctx = mp.get_context("spawn")
         cpus = role_cpus(pinned)
         ready, self._done = ctx.Semaphore(0), ctx.Event()
-        loops = [(_actor_loop, (1 + i, cpus["actor"])) for i in range(n)]
+        self._followed = Followed(ctx) if follow else None
+        shared = self._followed.shared() if follow else None
+        loops = [(_actor_loop, (1 + i, cpus["actor"], shared)) for i in range(n)]
         if learner:
             loops.append((_learner_loop, (cpus["learner"],)))
-        self._counts = [ctx.RawArray("q", 3) for _ in loops]
+        self._counts, self._n = [ctx.RawArray("q", 4) for _ in loops], n
         self._procs = [ctx.Process(target=target, args=(*args, counts, ready, self._done),
                                    daemon=True)
                        for (target, args), counts in zip(loops, self._counts)]
@@ -225,6 +272,15 @@ class Loops:
         """Env steps, episodes ended and updates, summed over the loops."""
         return [sum(c[slot] for c in self._counts) for slot in (STEPS, EPISODES, UPDATES)]
 
+    def versions(self) -> list[int]:
+        """The weights version each actor loop acts with (0: the initial weights)."""
+        return [c[VERSION] for c in self._counts[:self._n]]
+
+    def follow(self, payload: bytes, epsilon: float) -> None:
+        """The actor loops act with these weights (a Weights payload) and epsilon from
+        their next step; only while they are paused."""
+        self._followed.set(payload, epsilon)
+
     def span(self, seconds: float) -> tuple[float, float, float]:
         """Env steps/s, updates/s and env steps per episode (per_episode()) over the next
         ``seconds``."""
@@ -251,6 +307,8 @@ class Loops:
             p.join(timeout=30)
             if p.is_alive():
                 p.kill()
+        if self._followed is not None:
+            self._followed.close()
 
 
 def solo(n: int, rounds: int, seconds: float, learner: bool = False,
@@ -431,15 +489,16 @@ class Stack:
                               cpus=cpus["actor"]) for i in range(n)]
         self.rows = MetricsTail(Path(runs) / run / "metrics.jsonl")
         self.statuses: list[tuple[float, str, int]] = []  # with listen()
-        self._router, self._run, self._secrets, self._session = router, run, secrets, None
+        self.epsilon, self.weights = EPSILON, None  # with listen()
+        self._router, self._run, self._secrets, self._sessions = router, run, secrets, []
 
     def __enter__(self) -> "Stack":
         return self
 
     def __exit__(self, *exc) -> None:
         self.resume()  # a stopped service cannot stop
-        if self._session is not None:
-            self._session.close()
+        for session in self._sessions:
+            session.close()
         stop(*reversed(self._procs))
         self._runs.cleanup()
 
@@ -448,13 +507,29 @@ class Stack:
 
     def listen(self) -> None:
         """From now on, each actor's status as it arrives (the time, the actor, its env
-        steps) in ``statuses``: heard as the learner hears them, with the learner's user."""
+        steps) in ``statuses``, and the epsilon the actors act with in ``epsilon``: heard as
+        the learner hears them, with the learner's user. And the newest weights the actors
+        take, as a Weights payload, in ``weights``: heard as an actor hears them, with the
+        actors' shared user."""
         def heard(msg: ActorStatus, _where: str) -> None:
             self.statuses.append((time.time(), msg.actor, msg.env_steps))
+            self.epsilon = msg.epsilon
 
-        self._session = open_client(self._router, credentials=str(self._secrets / "learner"))
-        self._session.declare_subscriber(Keys(self._run).all_actor_status,
-                                         defended(ActorStatus, heard, Rejections("bench")))
+        def took(payload) -> None:
+            self.weights = bytes(payload)
+
+        keys = Keys(self._run)
+        self.epsilon = next((r["epsilon"] for r in reversed(self.rows()) if "epsilon" in r),
+                            self.epsilon)  # until a status comes
+        self._sessions = [open_client(self._router, credentials=str(self._secrets / user))
+                          for user in ("learner", SHARED_ACTOR)]
+        learner, actor = self._sessions
+        learner.declare_subscriber(keys.all_actor_status,
+                                   defended(ActorStatus, heard, Rejections("bench")))
+        actor.declare_subscriber(keys.weights, lambda sample: took(sample.payload))
+        for reply in actor.get(keys.weights_latest, timeout=3.0):  # those already taken
+            if reply.ok is not None and self.weights is None:
+                took(reply.ok.payload)
 
     def warm_up(self, warmup_timeout_s: float, wait=lambda: time.sleep(0.5)) -> dict:
         return warmed_up(self.rows, self.n, warmup_timeout_s, self.alive, self.training,
@@ -490,12 +565,16 @@ def interleaved(n: int, cycles: int, warmup_timeout_s: float) -> tuple[list[tupl
     The loops start first, alone (browsers starting beside 4 running actors timed out), and
     run for SETTLE_S every KEEP_UP_S through the stack's warm-up: a browser paused through
     all of it would miss its step timeout."""
-    with Loops(n, learner=True, pinned=True) as loops:
+    with Loops(n, learner=True, pinned=True, follow=True) as loops:
         loops.pause()
         with Stack(n, pinned=True, log_interval_s=ROW_INTERVAL_S) as stack:
+            followed = [None]
 
             def baseline_window(seconds: float = BASELINE_WINDOW_S) -> tuple[float, float, float]:
                 stack.pause()
+                if stack.weights is not followed[0]:  # the actors' newest, since listen()
+                    followed[0] = stack.weights
+                    loops.follow(stack.weights, stack.epsilon)
                 loops.resume()
                 time.sleep(SETTLE_S)
                 figures = loops.span(seconds)

@@ -106,3 +106,24 @@ def test_a_paused_loop_does_no_work_until_it_is_resumed():
         loops.resume()
         _, updates, _ = loops.span(1.0)
         assert updates > 0
+
+
+def test_the_baseline_actors_take_the_policy_they_are_given_to_follow():
+    from actor.browser import BrowserMissing, check_installed
+    from learner.settings import LearnerSettings
+    from proto.messages import encode
+    from proto.network import QNetwork, to_weights
+
+    try:
+        check_installed()
+    except BrowserMissing as exc:
+        pytest.skip(str(exc))
+    net = QNetwork(3, dueling=LearnerSettings().dueling)
+    with Loops(1, follow=True) as loops:
+        steps, _, _ = loops.span(0.5)
+        assert steps > 0 and loops.versions() == [0]  # the initial weights
+        loops.pause()
+        loops.follow(encode(to_weights(net, 7)), 0.05)
+        loops.resume()
+        steps, _, _ = loops.span(1.0)
+        assert steps > 0 and loops.versions() == [7]
