@@ -564,7 +564,9 @@ def interleaved(n: int, cycles: int, warmup_timeout_s: float) -> tuple[list[tupl
     distributed windows' (within(), the env steps from the actors' statuses: status_rate()).
     The loops start first, alone (browsers starting beside 4 running actors timed out), and
     run for SETTLE_S every KEEP_UP_S through the stack's warm-up: a browser paused through
-    all of it would miss its step timeout."""
+    all of it would miss its step timeout. From the first baseline window on, the actor
+    loops follow the stack's actors: each window they act with the newest weights those
+    took and the epsilon they act with (Stack.listen())."""
     with Loops(n, learner=True, pinned=True, follow=True) as loops:
         loops.pause()
         with Stack(n, pinned=True, log_interval_s=ROW_INTERVAL_S) as stack:
