@@ -767,7 +767,11 @@ def main(argv: list[str] | None = None) -> int:
         return {n: round(v / of[base][n], 3) for n, v in of[kind].items() if of[base].get(n)}
 
     emit({"bench": "pipeline", "unit": "env steps/s, all actors together; updates/s of the learner",
-          "rounds": args.rounds, "seconds": args.seconds, "epsilon": EPSILON,
+          "rounds": args.rounds, "seconds": args.seconds,
+          # What the actor loops act with: solo and the unpinned baseline the network's
+          # initial weights and EPSILON, the pinned baseline what the stack's actors do.
+          "epsilon": EPSILON, "baseline_pinned_acts_with": "the stack's actors' newest "
+                                                           "weights and epsilon",
           "cycles": args.cycles, "window_s": {"baseline": BASELINE_WINDOW_S,
                                               "distributed": STACK_WINDOW_S, "settle": SETTLE_S},
           "env_steps_per_s": {k: v or None for k, v in steps.items()},
