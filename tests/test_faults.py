@@ -114,7 +114,7 @@ def test_kill_each_service_mid_run(tmp_path, router_endpoint):
         # Its first weights go out before its start-up line, which reaches us through dino up's
         # pipe: under load (CI, both cores busy) once more than 5 s later.
         assert wait_for(lambda: run.said("learner resumed"), 20, 0.1), \
-            [line for line in run.lines if "learner" in line][-3:]
+            "no 'learner resumed' in the run's last lines:\n" + "".join(run.lines[-12:])
 
         # The replay: back from its snapshot; what it lost is counted, the learner says so.
         assert wait_for(lambda: (tmp_path / "faults" / "replay" / "replay.npz").is_file(), 30, 0.5)
