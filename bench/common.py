@@ -99,8 +99,8 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def median(values: list[float]) -> float:
-    return round(statistics.median(values), 2)
+def median(values: list[float], digits: int = 2) -> float:
+    return round(statistics.median(values), digits)
 
 
 def machine() -> str:

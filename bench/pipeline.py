@@ -785,7 +785,8 @@ def main(argv: list[str] | None = None) -> int:
           "env_steps_per_episode": {k: v or None for k, v in length.items()},
           # The target: the distributed system keeps >= 90% of the same work done in one
           # place on the same machine, env steps and updates both, each side on the same CPUs.
-          "keeps_of_baseline": {f: {n: median(v) for n, v in per_n.items()}
+          # To 3 places: to 2, a median of 0.8965 read 0.90, a target met that was not.
+          "keeps_of_baseline": {f: {n: median(v, 3) for n, v in per_n.items()}
                                 for f, per_n in cycle_keeps.items()},
           "keeps_of_baseline_per_cycle": cycle_keeps,
           "keeps_of_baseline_unpinned": {"env_steps": share(steps, "processes", "baseline"),
