@@ -216,7 +216,9 @@ class Followed:
         return self.path, self.version, self.epsilon
 
     def set(self, payload: bytes, epsilon: float) -> None:
-        """Only while the loops are paused: they read the file when the version moves."""
+        """Only while the loops are paused: they read the file when the version moves. A loop
+        may have been paused inside a read of the last one, which then goes on reading the
+        file it opened: the new one goes in beside it, and replaces it whole."""
         Path(self.path + ".new").write_bytes(payload)
         os.replace(self.path + ".new", self.path)
         self.epsilon.value = epsilon
@@ -516,6 +518,8 @@ class Stack:
             self.epsilon = msg.epsilon
 
         def took(payload) -> None:
+            # A copy: a payload held in the learner's shared memory would keep a part of its
+            # pool (8 MB, a weights message 5.0 MB) from its next broadcasts.
             self.weights = bytes(payload)
 
         keys = Keys(self._run)
