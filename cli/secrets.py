@@ -1,69 +1,13 @@
 """``dino secrets``: make (or complete) a run's credentials, for dino up's router or compose."""
 from __future__ import annotations
 
-import ipaddress
 import os
 import socket
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-from proto.access import (CA, ROLES, ROUTER_CERT, SHARED_ACTOR, TLS, USERS, CredentialsError,
-                          actor_user, ensure_secrets, read_users, secrets_dir)
-
-DAYS = "3650"
-
-
-def _openssl(*args: str) -> None:
-    out = subprocess.run(["openssl", *args], capture_output=True, text=True)
-    if out.returncode != 0:
-        raise CredentialsError(f"openssl {args[0]} failed: {out.stderr.strip().splitlines()[-1:]}")
-
-
-def _certificate(tls: Path, name: str, usage: str, sans: list[str]) -> None:
-    """A P-256 key and a certificate of the run's CA, common name ``name``."""
-    with tempfile.TemporaryDirectory() as tmp:
-        csr, ext = Path(tmp) / "csr", Path(tmp) / "ext"
-        ext.write_text(f"extendedKeyUsage={usage}\n"
-                       + (f"subjectAltName={','.join(sans)}\n" if sans else ""))
-        _openssl("req", "-new", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-                 "-keyout", str(tls / f"{name}.key"), "-out", str(csr), "-subj", f"/CN={name}")
-        _openssl("x509", "-req", "-in", str(csr), "-CA", str(tls / CA), "-CAkey",
-                 str(tls / "ca.key"), "-CAcreateserial", "-days", DAYS, "-extfile", str(ext),
-                 "-out", str(tls / f"{name}.pem"))
-    os.chmod(tls / f"{name}.key", 0o600)
-
-
-def ensure_tls(folder: Path, hosts: list[str]) -> list[str]:
-    """The run's CA, the router's certificate for ``hosts`` and a client certificate per
-    user, keeping those already there; returns what was made."""
-    tls = folder / TLS
-    tls.mkdir(mode=0o700, exist_ok=True)
-    made = []
-    if not (tls / CA).is_file():
-        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-                 "-keyout", str(tls / "ca.key"), "-out", str(tls / CA), "-days", DAYS,
-                 "-subj", f"/CN=dino {folder.resolve().parent.name} CA")
-        os.chmod(tls / "ca.key", 0o600)
-        made.append(CA)
-    if not (tls / f"{ROUTER_CERT}.pem").is_file():
-        sans = [f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts]
-        _certificate(tls, ROUTER_CERT, "serverAuth", sans)
-        made.append(ROUTER_CERT)
-    for user in read_users(folder / USERS):
-        if not (tls / f"{user}.pem").is_file():
-            _certificate(tls, user, "clientAuth", [])
-            made.append(user)
-    return made
-
-
-def _is_ip(host: str) -> bool:
-    try:
-        ipaddress.ip_address(host)
-        return True
-    except ValueError:
-        return False
+from proto.access import (ROLES, SHARED_ACTOR, TLS, USERS, CredentialsError, actor_user,
+                          ensure_secrets, ensure_tls, read_users, secrets_dir)
 
 
 def main(argv: list[str]) -> int:

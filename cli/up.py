@@ -21,13 +21,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
-from proto.access import USERS, CredentialsError, actor_user, ensure_secrets, secrets_dir
+from proto.access import (USERS, CredentialsError, actor_user, ensure_secrets, ensure_tls,
+                          secrets_dir)
 from proto.bounds import AT_LEAST_ONE, NON_NEGATIVE
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER, endpoint_host
 
 from .presets import PRESETS
-from .secrets import ensure_tls
 from .services import SERVICES
 from .settings import Option, add_options, options, to_flags
 

@@ -18,8 +18,11 @@ a service then needs both its password and its certificate (``dino secrets --tls
 """
 from __future__ import annotations
 
+import ipaddress
 import os
 import secrets as _secrets
+import subprocess
+import tempfile
 from pathlib import Path
 
 from .keys import Keys
@@ -31,6 +34,7 @@ ROLES = ("learner", "replay", SHARED_ACTOR)
 TLS = "tls"  # runs/<run>/secrets/tls: ca.pem, router.pem/.key, <user>.pem/.key
 CA = "ca.pem"
 ROUTER_CERT = "router"
+CERT_DAYS = "3650"  # how long the run's CA and certificates hold
 
 
 class CredentialsError(ValueError):
@@ -78,6 +82,57 @@ def ensure_secrets(folder: Path, actor_ids: list[str] = ()) -> list[Path]:
             users[path.name] = read_credential(path)[1]
     _write_private(folder / USERS, "".join(f"{u}:{p}\n" for u, p in sorted(users.items())))
     return written
+
+
+def _openssl(*args: str) -> None:
+    out = subprocess.run(["openssl", *args], capture_output=True, text=True)
+    if out.returncode != 0:
+        raise CredentialsError(f"openssl {args[0]} failed: {out.stderr.strip().splitlines()[-1:]}")
+
+
+def _certificate(tls: Path, name: str, usage: str, sans: list[str]) -> None:
+    """A P-256 key and a certificate of the run's CA, common name ``name``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        csr, ext = Path(tmp) / "csr", Path(tmp) / "ext"
+        ext.write_text(f"extendedKeyUsage={usage}\n"
+                       + (f"subjectAltName={','.join(sans)}\n" if sans else ""))
+        _openssl("req", "-new", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                 "-keyout", str(tls / f"{name}.key"), "-out", str(csr), "-subj", f"/CN={name}")
+        _openssl("x509", "-req", "-in", str(csr), "-CA", str(tls / CA), "-CAkey",
+                 str(tls / "ca.key"), "-CAcreateserial", "-days", CERT_DAYS, "-extfile", str(ext),
+                 "-out", str(tls / f"{name}.pem"))
+    os.chmod(tls / f"{name}.key", 0o600)
+
+
+def ensure_tls(folder: Path, hosts: list[str]) -> list[str]:
+    """The run's CA, the router's certificate for ``hosts`` and a client certificate per
+    user, keeping those already there; returns what was made."""
+    tls = folder / TLS
+    tls.mkdir(mode=0o700, exist_ok=True)
+    made = []
+    if not (tls / CA).is_file():
+        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                 "-keyout", str(tls / "ca.key"), "-out", str(tls / CA), "-days", CERT_DAYS,
+                 "-subj", f"/CN=dino {folder.resolve().parent.name} CA")
+        os.chmod(tls / "ca.key", 0o600)
+        made.append(CA)
+    if not (tls / f"{ROUTER_CERT}.pem").is_file():
+        sans = [f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts]
+        _certificate(tls, ROUTER_CERT, "serverAuth", sans)
+        made.append(ROUTER_CERT)
+    for user in read_users(folder / USERS):
+        if not (tls / f"{user}.pem").is_file():
+            _certificate(tls, user, "clientAuth", [])
+            made.append(user)
+    return made
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+        return True
+    except ValueError:
+        return False
 
 
 def _write_private(path: Path, text: str) -> None:
