@@ -6,8 +6,10 @@ import time
 
 import pytest
 
-from bench.pipeline import (TABLE_CAPACITY, Loops, baseline_table, measure, per_episode,
-                            sandwiched, status_rate, within)
+from bench.baseline_loops import TABLE_CAPACITY, BaselineLoops, baseline_table
+from bench.metrics_spans import measure_metrics_spans
+from bench.pipeline_figures import (env_steps_per_s_from_statuses, keeps_of_surrounding_baselines,
+                                    rates_within_window, steps_per_episode)
 from replay.storage import FrameRing
 
 FILLED_AT = 6  # the row at which the replay has inserted 1,000 transitions
@@ -40,20 +42,23 @@ def _growing(rows: list[dict]):
 
 
 def test_spans_start_once_the_replay_has_inserted_the_fill():
-    rates, updates, ratios, waits, lengths = measure(_growing(_rows()), 2, rounds=2,
-                                                     seconds=2.0, warmup_timeout_s=60, fill=1000)
+    spans = measure_metrics_spans(_growing(_rows()), 2, rounds=2, seconds=2.0,
+                                  warmup_timeout_s=60, fill=1000)
     # From row 6 (not row 3, where the learner first trained): rows 6-8 and 8-10.
-    assert rates == [400.0, 400.0]
-    assert updates == [20.0, 20.0]
-    assert ratios == [1280 / 333, 1280 / 333]  # sampled over inserted, per span
-    assert [round(w, 6) for w in waits] == [0.05, 0.05]
-    assert lengths == [200.0, 200.0]  # 800 env steps, 4 episodes ended, per span
+    assert [s.env_steps_per_s for s in spans] == [400.0, 400.0]
+    assert [s.updates_per_s for s in spans] == [20.0, 20.0]
+    # Sampled over inserted, per span.
+    assert [s.samples_per_insert for s in spans] == [1280 / 333, 1280 / 333]
+    assert [round(s.batch_wait_fraction, 6) for s in spans] == [0.05, 0.05]
+    # 800 env steps, 4 episodes ended, per span.
+    assert [s.steps_per_episode for s in spans] == [200.0, 200.0]
 
 
 def test_without_a_fill_the_spans_start_when_the_learner_trains():
-    rates, updates, *_ = measure(_growing(_rows()), 2, rounds=1, seconds=1.0,
-                                   warmup_timeout_s=60)
-    assert rates == [100.0] and updates == [20.0]  # rows 3-4, the ring still filling
+    spans = measure_metrics_spans(_growing(_rows()), 2, rounds=1, seconds=1.0,
+                                  warmup_timeout_s=60)
+    # Rows 3-4, the ring still filling.
+    assert [(s.env_steps_per_s, s.updates_per_s) for s in spans] == [(100.0, 20.0)]
 
 
 def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_it():
@@ -66,37 +71,40 @@ def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_
 def test_each_distributed_window_is_compared_with_the_baselines_on_both_sides():
     # A machine slowing steadily (baselines 100, 90, 80) and a distributed system that keeps
     # 0.95 of it: against the baseline before it alone, each run would seem to keep 0.90.
-    assert sandwiched([100.0, 90.0, 80.0], [0.95 * 95, 0.95 * 85]) == [0.95, 0.95]
-    assert sandwiched([10.0, 0.0, 0.0], [5.0, 5.0]) == [1.0]  # no baseline: no ratio
+    keeps = keeps_of_surrounding_baselines
+    assert keeps([100.0, 90.0, 80.0], [0.95 * 95, 0.95 * 85]) == [0.95, 0.95]
+    assert keeps([10.0, 0.0, 0.0], [5.0, 5.0]) == [1.0]  # no baseline: no ratio
     with pytest.raises(ValueError, match="2 distributed windows need 3 baselines"):
-        sandwiched([100.0, 90.0], [95.0, 85.0])
+        keeps([100.0, 90.0], [95.0, 85.0])
 
 
 def test_steps_per_episode_counts_a_span_without_an_ended_episode_as_one():
-    assert per_episode(900, 3) == 300.0
-    assert per_episode(900, 0) == 900.0  # a lower bound: the episode is still going
+    assert steps_per_episode(900, 3) == 300.0
+    assert steps_per_episode(900, 0) == 900.0  # a lower bound: the episode is still going
 
 
 def test_a_window_spans_the_first_and_last_rows_logged_inside_it():
     rows = _rows()
     # Rows 10-14 (times 110-114) lie inside: 400 env steps and 20 updates a second.
-    rates, updates, _, _, lengths = within(rows, since=109.5, until=114.5)
-    assert (rates, updates, lengths) == (400.0, 20.0, 200.0)
+    window = rates_within_window(rows, since=109.5, until=114.5)
+    assert (window.env_steps_per_s, window.updates_per_s,
+            window.steps_per_episode) == (400.0, 20.0, 200.0)
     with pytest.raises(RuntimeError, match="logged 1 row"):
-        within(rows, since=109.5, until=110.5)
+        rates_within_window(rows, since=109.5, until=110.5)
 
 
 def test_a_window_counts_each_actors_env_steps_between_its_own_statuses():
     # Actor a: 100 env steps a second, statuses at 10.0-14.0; actor b: 50 a second, from 10.5.
     statuses = [(10.0 + t, "a", 1000 + 100 * t) for t in range(5)]
     statuses += [(10.5 + t, "b", 500 + 50 * t) for t in range(5)]
-    assert status_rate(statuses, 2, since=10.2, until=14.6) == 150.0  # a: 11-14, b: 10.5-14.5
+    rate = env_steps_per_s_from_statuses
+    assert rate(statuses, 2, since=10.2, until=14.6) == 150.0  # a: 11-14, b: 10.5-14.5
     with pytest.raises(RuntimeError, match="1 of 2 actors"):
-        status_rate(statuses, 2, since=10.2, until=11.6)  # a: 11.0 alone; b: 10.5, 11.5
+        rate(statuses, 2, since=10.2, until=11.6)  # a: 11.0 alone; b: 10.5, 11.5
 
 
 def test_a_paused_loop_does_no_work_until_it_is_resumed():
-    with Loops(0, learner=True) as loops:
+    with BaselineLoops(0, learner=True) as loops:
         loops.span(0.5)  # its first steps
         loops.pause()
         time.sleep(0.2)  # stopped as it is next scheduled
@@ -104,8 +112,7 @@ def test_a_paused_loop_does_no_work_until_it_is_resumed():
         time.sleep(1.0)
         assert loops.counts() == before
         loops.resume()
-        _, updates, _ = loops.span(1.0)
-        assert updates > 0
+        assert loops.span(1.0).updates_per_s > 0
 
 
 def test_the_baseline_actors_take_the_policy_they_are_given_to_follow():
@@ -119,11 +126,12 @@ def test_the_baseline_actors_take_the_policy_they_are_given_to_follow():
     except BrowserMissing as exc:
         pytest.skip(str(exc))
     net = QNetwork(3, dueling=LearnerSettings().dueling)
-    with Loops(1, follow=True) as loops:
-        steps, _, _ = loops.span(0.5)
-        assert steps > 0 and loops.versions() == [0]  # the initial weights
+    with BaselineLoops(1, follow=True) as loops:
+        assert loops.span(0.5).env_steps_per_s > 0
+        assert loops.versions() == [0]  # the initial weights
         loops.pause()
         loops.follow(encode(to_weights(net, 7)), 0.05)
         loops.resume()
-        steps, _, _ = loops.span(1.0)
-        assert steps > 0 and loops.versions() == [7]
+        assert loops.span(1.0).env_steps_per_s > 0
+        assert loops.versions() == [7]
+
