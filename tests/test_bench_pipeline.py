@@ -135,3 +135,23 @@ def test_the_baseline_actors_take_the_policy_they_are_given_to_follow():
         assert loops.span(1.0).env_steps_per_s > 0
         assert loops.versions() == [7]
 
+
+def test_the_results_give_each_figure_only_where_a_kind_measured_it():
+    from bench.pipeline_figures import Figures, PipelineResults
+
+    results = PipelineResults()
+    results.add("solo", 2, [Figures(100.0, 0.0, 50.0), Figures(120.0, 0.0, 70.0)])
+    results.add("no_training", 2, [Figures(90.0, 0.0, 60.0, 0.0, 0.0)] * 2)
+    base, dist = Figures(100.0, 20.0, 50.0), Figures(95.0, 18.0, 50.0, 1.5, 0.1)
+    results.add_pinned(2, [base, base], [dist])
+    steps = results.table("env_steps_per_s")
+    assert steps["solo"] == {"2": 110.0} and steps["compose"] is None
+    # No updates where the learner took no gradient step; no replay, no samples per insert.
+    assert results.table("updates_per_s")["solo"] is None
+    assert results.table("updates_per_s")["no_training"] is None
+    assert results.table("samples_per_insert") == {
+        **dict.fromkeys(results.spans), "no_training": {"2": 0.0},
+        "processes_pinned": {"2": 1.5}}
+    assert results.keeps_per_cycle == {"env_steps": {"2": [0.95]}, "updates": {"2": [0.9]}}
+    assert results.keeps_of_baseline() == {"env_steps": {"2": 0.95}, "updates": {"2": 0.9}}
+    assert results.share("env_steps_per_s", "no_training", "solo") == {"2": 0.818}
