@@ -66,6 +66,7 @@ COPY actor /app/actor
 COPY replay /app/replay
 COPY learner /app/learner
 COPY cli /app/cli
+COPY report /app/report
 COPY bench /app/bench
 
 # No pip, no venv tooling in what runs (a plain COPY of /opt/dino would be re-hashed, 1.3 GB,

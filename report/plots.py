@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runs import Run, seed_std
+from .results import Run, seed_std
 
 GRID = 200  # points of a curve averaged over seeds
 

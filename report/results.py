@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .presets import PRESETS
-from .services import SERVICES
-from .settings import flag_value
+from cli.presets import PRESETS
+from cli.services import SERVICES
+from cli.settings import flag_value
 
 # Settings that say how a run was carried out, not what was trained: they do not name a
 # configuration.
@@ -151,4 +151,14 @@ def group(runs: list[Run]) -> dict[str, list[Run]]:
     out: dict[str, list[Run]] = {}
     for run in runs:
         out.setdefault(run.label, []).append(run)
+    return out
+
+
+def run_folders(paths: list[str]) -> list[Path]:
+    """Each path that is a run folder, and the run folders inside each that is not (in name
+    order; a folder there without metrics.jsonl, such as results/best, is no run)."""
+    out = []
+    for path in map(Path, paths):
+        inside = sorted(p.parent for p in path.glob("*/metrics.jsonl"))
+        out += inside if inside and not (path / "metrics.jsonl").exists() else [path]
     return out

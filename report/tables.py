@@ -1,21 +1,19 @@
-"""``dino report RUN_DIR... [--out docs/results]``: the results, regenerated from the runs.
-
-Writes ``<out>.md`` (the paper's Table 1 with our additions, the paper's comparison
-answered from the seeds' spread, what limited each run and where its agent dies) and PNG
-figures in ``<out>/``. Every number comes from the run folders' files; none is typed in.
+"""The report: ``<out>.md``, the paper's Table 1 with our additions, the paper's comparison
+answered from the seeds' spread, what limited each run and where its agent dies, beside the
+figures of ``plots.py`` in ``<out>/``; and the README's short table. Every number comes
+from the run folders' files; none is typed in.
 """
 from __future__ import annotations
 
-import argparse
 import re
-import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from .presets import DEFAULT
-from .runs import Run, defaults, group, seed_std
+from cli.presets import DEFAULT
+
+from .results import Run, defaults, group, seed_std
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
 PAPER_DDQN = {"timesteps": 260_861, "max score": 2_800}
@@ -345,36 +343,3 @@ def write_report(runs: list[Run], out: Path) -> Path:
     ]
     md.write_text("\n\n".join(parts) + "\n")
     return md
-
-
-def _run_folders(paths: list[str]) -> list[Path]:
-    """Each path that is a run folder, and the run folders inside each that is not (in name
-    order; a folder there without metrics.jsonl, such as results/best, is no run)."""
-    out = []
-    for path in map(Path, paths):
-        inside = sorted(p.parent for p in path.glob("*/metrics.jsonl"))
-        out += inside if inside and not (path / "metrics.jsonl").exists() else [path]
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="dino report", description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
-                   help="run folders (runs/<run> or results/<run>), or a folder of them (results/)")
-    p.add_argument("--out", default="docs/results",
-                   help="folder of the figures; the report is <out>.md (default: docs/results)")
-    p.add_argument("--readme", metavar="PATH",
-                   help="also rewrite the short results table between <!-- results --> and "
-                        "<!-- /results --> in this file (README.md)")
-    args = p.parse_args(argv)
-    try:
-        runs = [Run.load(path) for path in _run_folders(args.runs)]
-        if args.readme:
-            write_readme_table(runs, Path(args.readme))
-    except (OSError, ValueError, KeyError) as exc:
-        print(f"dino report: error: {exc}", file=sys.stderr)
-        return 2
-    md = write_report(runs, Path(args.out))
-    print(f"wrote {md} and its figures in {args.out}/" + (f", and the table in {args.readme}"
-                                                         if args.readme else ""))
-    return 0
