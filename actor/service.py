@@ -13,8 +13,9 @@ import zenoh
 from proto.architecture import WeightsMismatch, architecture_id, arrays, initial_parameters
 from proto.keys import Keys
 from proto.messages import ActorStatus, Episode, Progress, WireError, Weights, decode, encode
-from proto.transport import (Rejections, defended, open_client, release_free_memory,
-                             reliable_publisher, status_publisher)
+from proto.heap import release_free_memory, tune_heap
+from proto.rejections import Rejections, defended
+from proto.transport import open_client, reliable_publisher, status_publisher
 
 from .chunks import ChunkStream, InsertCredit
 from .env import ChromeDinoEnv
@@ -86,6 +87,7 @@ def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> 
 
 
 def run(settings: ActorSettings, stop: threading.Event) -> None:
+    tune_heap()
     actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
     keys = Keys(settings.run)
     seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)

@@ -36,7 +36,10 @@ def _actor_loop(seed: int, cpus, followed, counts, ready, done) -> None:
     from actor.service import EpsilonGreedy
     from actor.settings import ActorSettings
     from learner.settings import LearnerSettings
+    from proto.heap import tune_heap
     from proto.messages import Weights, decode
+
+    tune_heap()  # as the actor service's process has it
 
     torch.set_num_threads(1)
     actor = ActorSettings()  # the game as the actor service plays it (3 actions, not 2)
@@ -79,6 +82,9 @@ def _learner_loop(cpus, counts, ready, done) -> None:
 
     from learner.settings import LearnerSettings
     from learner.trainer import Trainer, configure_torch
+    from proto.heap import tune_heap
+
+    tune_heap()  # as the learner service's process has it
 
     settings = LearnerSettings(device="cpu")
     table = baseline_table()

@@ -24,6 +24,7 @@ import numpy as np
 from cli.settings import to_flags
 from learner.settings import LearnerSettings, resolve_device
 from learner.trainer import Trainer, configure_torch
+from proto.heap import tune_heap
 
 from .common import (cpu_s, emit, fill_replay, free_endpoint, median, random_table, spawn,
                      stop)
@@ -89,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
                         help="where both loops train (auto: a GPU where present)")
     a = parser.parse_args(argv)
+    tune_heap()  # the in-process loops run with the services' heap settings
     settings = LearnerSettings(batch_size=a.batch, torch_threads=a.threads,
                                device=resolve_device(a.device))
     plain, service, plain_cpu, service_cpu = [], [], [], []

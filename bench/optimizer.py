@@ -18,6 +18,7 @@ import torch
 from cli.presets import PRESETS
 from learner.settings import LearnerSettings
 from learner.trainer import Trainer
+from proto.heap import tune_heap
 
 from .common import emit, median, random_table
 
@@ -56,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=5, help="rounds per kernel")
     parser.add_argument("--seconds", type=float, default=5.0, help="seconds per kernel and round")
     a = parser.parse_args(argv)
+    tune_heap()  # the in-process loops run with the services' heap settings
     torch.set_num_threads(1)
     figures = {}
     for name, settings in NETWORKS.items():

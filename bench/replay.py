@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from proto.heap import tune_heap
 from proto.keys import Keys
 from proto.messages import Batch, ReplayStats, SampleRequest, decode, encode
 from proto.transport import open_client, reliable_publisher
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--seconds", type=float, default=5.0, help="seconds of sampling per round")
     a = parser.parse_args(argv)
+    tune_heap()  # the in-process loops run with the services' heap settings
     runs = []
     for i in range(a.rounds):
         local = in_process(a.transitions, a.batch, a.seconds)

@@ -11,7 +11,8 @@ from pathlib import Path
 from proto.access import SHARED_ACTOR, USERS, actor_user, ensure_secrets, secrets_dir
 from proto.keys import Keys
 from proto.messages import ActorStatus
-from proto.transport import Rejections, defended, open_client
+from proto.rejections import Rejections, defended
+from proto.transport import open_client
 from replay.storage import FrameRing
 
 from .baseline_loops import EPSILON, TABLE_CAPACITY

@@ -37,10 +37,10 @@ class Service:
 
 
 SERVICES = {
-    "router": Service("run a Zenoh router", "proto.transport:RouterSettings",
-                      "proto.transport:run_router"),
+    "router": Service("run a Zenoh router", "proto.router:RouterSettings",
+                      "proto.router:run_router"),
     "replay": Service("run the replay service", "replay.settings:ReplaySettings",
-                      "replay.service:run", ("replay.service:SnapshotError",
+                      "replay.service:run", ("replay.server:SnapshotError",
                                               "replay.rate_limiter:DeadlockRisk")),
     "learner": Service("run the learner", "learner.settings:LearnerSettings",
                        "learner.service:run", ("learner.checkpoint:CheckpointError",)),

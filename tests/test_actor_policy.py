@@ -6,7 +6,7 @@ import zenoh
 from actor.service import EpsilonGreedy
 from proto.messages import Weights, encode
 from proto.network import QNetwork, to_weights
-from proto.transport import defended
+from proto.rejections import defended
 
 
 class _Sample:

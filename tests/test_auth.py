@@ -12,7 +12,8 @@ import zenoh
 from conftest import ROOT, dino, free_port
 from proto.access import USERS, CredentialsError, actor_user, ensure_secrets
 from proto.keys import Keys
-from proto.transport import SessionRefused, client_config, open_client, router_config
+from proto.router import router_config
+from proto.transport import SessionRefused, client_config, open_client
 
 
 @pytest.fixture

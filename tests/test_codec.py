@@ -175,7 +175,7 @@ def test_small_messages_may_be_a_kilobyte():
 
 
 def test_a_message_on_another_actors_key_is_rejected():
-    from proto.transport import Rejections, defended
+    from proto.rejections import Rejections, defended
 
     class Sample:
         def __init__(self, key, payload):

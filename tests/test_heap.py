@@ -2,7 +2,7 @@
 import msgpack
 import numpy as np
 
-from proto import transport
+from proto import heap
 from proto.messages import Batch, Weights, decode, encode
 
 
@@ -16,18 +16,18 @@ class _Libc:
 
 def test_trims_are_spaced_unless_asked_for_now(monkeypatch):
     libc, clock = _Libc(), [1000.0]
-    monkeypatch.setattr(transport, "_LIBC", libc)
-    monkeypatch.setattr(transport, "_last_trim", -transport.TRIM_EVERY_S)
-    monkeypatch.setattr(transport.time, "monotonic", lambda: clock[0])
-    transport.release_free_memory()
-    while clock[0] + 1.0 < 1000.0 + transport.TRIM_EVERY_S:  # a service calling each second
+    monkeypatch.setattr(heap, "_LIBC", libc)
+    monkeypatch.setattr(heap, "_last_trim", -heap.TRIM_EVERY_S)
+    monkeypatch.setattr(heap.time, "monotonic", lambda: clock[0])
+    heap.release_free_memory()
+    while clock[0] + 1.0 < 1000.0 + heap.TRIM_EVERY_S:  # a service calling each second
         clock[0] += 1.0
-        transport.release_free_memory()
+        heap.release_free_memory()
     assert libc.trims == 1
-    transport.release_free_memory(now=True)  # a large rejected payload: at once
+    heap.release_free_memory(now=True)  # a large rejected payload: at once
     assert libc.trims == 2
-    clock[0] += transport.TRIM_EVERY_S
-    transport.release_free_memory()
+    clock[0] += heap.TRIM_EVERY_S
+    heap.release_free_memory()
     assert libc.trims == 3
 
 
