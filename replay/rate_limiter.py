@@ -29,6 +29,11 @@ class SampleToInsertRatio:
                              f"could block each other for good; give at least "
                              f"{max(1.0, 1 / samples_per_insert):g}")
 
+    @classmethod
+    def unlimited(cls) -> "SampleToInsertRatio":
+        """No ratio and no minimum size: every request goes."""
+        return cls(0.0, 0, 0.0)
+
     @property
     def enabled(self) -> bool:
         return self.samples_per_insert > 0

@@ -1,12 +1,61 @@
-"""Which stored transitions a batch is drawn from (Reverb's selectors): uniform or by priority."""
+"""Which stored transitions a batch is drawn from (Reverb's selectors): uniform or by priority.
+
+A selector sees the ring through ``Ring``, the few questions it asks of it, and hears of
+every slot written or freed from the table.
+"""
 from __future__ import annotations
+
+from typing import Protocol
 
 import numpy as np
 
-from .storage import FrameRing
 from .sum_tree import SumTree
 
 _REJECTION_ROUNDS = 8
+
+
+class Ring(Protocol):
+    """What a selector may ask of the storage (``storage.FrameRing``)."""
+
+    slots: int
+
+    @property
+    def size(self) -> int: ...
+
+    @property
+    def id_span(self) -> tuple[int, int]: ...
+
+    def slot_of(self, ids: np.ndarray) -> np.ndarray: ...
+
+    def sampleable(self, slot: np.ndarray) -> np.ndarray: ...
+
+    def sampleable_slots(self) -> np.ndarray: ...
+
+    def held(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class Selector(Protocol):
+    """Draws slots for a batch, and keeps whatever it needs in step with the ring."""
+
+    prioritized: bool
+
+    def draw(self, batch: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Slots of ``batch`` transitions and the probability with which each was drawn."""
+
+    def inserted(self, slots: np.ndarray, transitions: np.ndarray) -> None:
+        """Slots written; ``transitions`` says which hold a transition."""
+
+    def freed(self, slots: np.ndarray) -> None:
+        """Slots whose frames were evicted."""
+
+    def update(self, ids: np.ndarray, priorities: np.ndarray) -> int:
+        """New priorities of transitions (by id); returns how many are still held."""
+
+    def state(self) -> tuple[dict, dict]:
+        """What a snapshot keeps: scalar fields and arrays."""
+
+    def restore(self, meta: dict, arrays) -> None:
+        """Takes back what ``state`` gave."""
 
 
 class Uniform:
@@ -14,23 +63,24 @@ class Uniform:
 
     prioritized = False
 
-    def __init__(self, ring: FrameRing) -> None:
+    def __init__(self, ring: Ring) -> None:
         self.ring = ring
 
     def draw(self, batch: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Slots of ``batch`` transitions and the probability with which each was drawn."""
-        return self._uniform(batch, rng), np.full(batch, 1.0 / self.ring.size)
+        return self.slots(batch, rng), np.full(batch, 1.0 / self.ring.size)
 
-    def _uniform(self, batch: int, rng: np.random.Generator) -> np.ndarray:
+    def slots(self, batch: int, rng: np.random.Generator) -> np.ndarray:
+        """``batch`` sampleable slots, uniformly: ids drawn from the span held, those that
+        are no sampleable transition redrawn."""
         ring = self.ring
-        window = ring.next_wid - ring.oldest
-        accept = ring.size / window
+        lo, hi = ring.id_span
+        accept = ring.size / (hi - lo)
         if accept >= 0.25:
             draws = int(batch / accept * 1.25) + 16
             got: list[np.ndarray] = []
             have = 0
             for _ in range(_REJECTION_ROUNDS):
-                slot = rng.integers(ring.oldest, ring.next_wid, size=draws) % ring.slots
+                slot = ring.slot_of(rng.integers(lo, hi, size=draws))
                 slot = slot[ring.sampleable(slot)]
                 got.append(slot)
                 have += len(slot)
@@ -43,7 +93,7 @@ class Uniform:
     def inserted(self, slots: np.ndarray, transitions: np.ndarray) -> None:
         pass
 
-    def evicted(self, slots: np.ndarray) -> None:
+    def freed(self, slots: np.ndarray) -> None:
         pass
 
     def update(self, ids: np.ndarray, priorities: np.ndarray) -> int:
@@ -56,7 +106,7 @@ class Uniform:
         pass
 
 
-class Prioritized(Uniform):
+class Prioritized:
     """Proportional prioritized sampling: transition i with probability p_i^alpha / sum.
 
     New transitions get the highest priority seen so far; evicted ones get 0.
@@ -64,8 +114,9 @@ class Prioritized(Uniform):
 
     prioritized = True
 
-    def __init__(self, ring: FrameRing, alpha: float) -> None:
-        super().__init__(ring)
+    def __init__(self, ring: Ring, alpha: float) -> None:
+        self.ring = ring
+        self._uniform = Uniform(ring)  # for the draws left after its rejection rounds
         self.alpha = alpha
         self._tree = SumTree(ring.slots)
         self._max_priority = 1.0
@@ -89,17 +140,16 @@ class Prioritized(Uniform):
             if len(todo) == 0:
                 break
         if len(todo):
-            out[todo] = self._uniform(len(todo), rng)
+            out[todo] = self._uniform.slots(len(todo), rng)
         return out, self._tree.get(out) / self._tree.total
 
     def inserted(self, slots: np.ndarray, transitions: np.ndarray) -> None:
         self._tree.set(slots, np.where(transitions, self._max_priority ** self.alpha, 0.0))
 
-    def evicted(self, slots: np.ndarray) -> None:
+    def freed(self, slots: np.ndarray) -> None:
         self._tree.set(slots, 0.0)
 
     def update(self, ids: np.ndarray, priorities: np.ndarray) -> int:
-        """Set the priorities of transitions still held; returns how many were."""
         slot, held = self.ring.held(ids)
         if held.any():
             p = np.asarray(priorities, np.float64)[held]

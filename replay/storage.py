@@ -5,9 +5,26 @@ oldest and gathers batches from the slots a selector (``selectors.py``) picks.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from proto.messages import FRAME_H, FRAME_W, STACK, UNKNOWN_ACTION, Batch
+
+
+class Written(NamedTuple):
+    """What one ``FrameRing.add`` did to the ring's slots, in order: the slots it freed to
+    make room, the slots it wrote (and which of them hold a transition), the slots it freed
+    after them to keep to its capacity."""
+
+    added: int  # transitions added
+    freed_before: np.ndarray
+    slots: np.ndarray
+    transitions: np.ndarray
+    freed_after: np.ndarray
+
+
+_NO_SLOTS = np.zeros(0, np.int64)
 
 
 class FrameRing:
@@ -19,8 +36,6 @@ class FrameRing:
     the start of the episode by repeating its first frame) and, for a transition,
     ``need``: the oldest wid its s and s' use. A transition can be sampled iff
     ``need >= oldest``; every slot that holds no transition has ``need < oldest``.
-
-    ``listener`` (a selector) hears of each added and evicted slot.
     """
 
     ARRAYS = ("_frames", "_stack", "_need", "_next", "_actions", "_rewards", "_terminals",
@@ -39,12 +54,11 @@ class FrameRing:
         self._rewards = np.zeros(slots, np.float32)
         self._terminals = np.zeros(slots, np.uint8)
         self._epsilons = np.zeros(slots, np.float32)
-        self.oldest = 0
-        self.next_wid = 0
+        self._oldest = 0
+        self._next_wid = 0
         self._held = 0  # transitions whose own frame is held, sampleable or not
         self._last: dict[str, int] = {}  # actor -> wid of its newest frame
         self._size: int | None = 0  # cached until the next add
-        self.listener = None
 
     @staticmethod
     def slots_for(capacity: int, headroom: int | None = None) -> int:
@@ -61,8 +75,17 @@ class FrameRing:
     def size(self) -> int:
         """The number of transitions that can be sampled now."""
         if self._size is None:
-            self._size = int(np.count_nonzero(self._need >= self.oldest))
+            self._size = int(np.count_nonzero(self._need >= self._oldest))
         return self._size
+
+    @property
+    def id_span(self) -> tuple[int, int]:
+        """The wids of the frames held: ``[oldest, newest + 1)``."""
+        return self._oldest, self._next_wid
+
+    def slot_of(self, ids: np.ndarray) -> np.ndarray:
+        """The slots of frame ids (wids)."""
+        return np.asarray(ids, np.int64) % self.slots
 
     def nbytes(self) -> int:
         """Bytes held by the numpy arrays."""
@@ -70,21 +93,21 @@ class FrameRing:
 
     def sampleable(self, slot: np.ndarray) -> np.ndarray:
         """Which of these slots hold a transition that can be sampled now."""
-        return self._need[slot] >= self.oldest
+        return self._need[slot] >= self._oldest
 
     def sampleable_slots(self) -> np.ndarray:
-        return np.flatnonzero(self._need >= self.oldest)
+        return np.flatnonzero(self._need >= self._oldest)
 
     def held(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The slots of transition ids (wids) and which of them are still held."""
         ids = np.asarray(ids, np.int64)
         slot = ids % self.slots
-        return slot, (ids >= self.oldest) & (ids < self.next_wid) & self.sampleable(slot)
+        return slot, (ids >= self._oldest) & (ids < self._next_wid) & self.sampleable(slot)
 
     def add(self, actor: str, frames: np.ndarray, first: np.ndarray, actions: np.ndarray,
             rewards: np.ndarray, terminals: np.ndarray, epsilons: np.ndarray,
-            continues: bool = True) -> int:
-        """Store one chunk of ``actor``'s steps; return the number of transitions added.
+            continues: bool = True) -> Written:
+        """Store one chunk of ``actor``'s steps; return what it wrote and freed.
 
         ``continues=False`` says steps were lost since the actor's previous chunk, so its
         first frame does not follow the previous one. A chunk longer than the ring keeps
@@ -100,16 +123,16 @@ class FrameRing:
             rewards, terminals, epsilons = rewards[cut:], terminals[cut:], epsilons[cut:]
             n, continues = self.slots, False
         if n == 0:
-            return 0
-        slots, base = self.slots, self.next_wid
-        self._evict_before(base + n - self.slots)
+            return Written(0, _NO_SLOTS, _NO_SLOTS, np.zeros(0, bool), _NO_SLOTS)
+        slots, base = self.slots, self._next_wid
+        freed_before = self._evict_before(base + n - self.slots)
 
         first_l = first.tolist()
         # A reset frame's terminal flag is unused; store 0 so that it never breaks a link.
         ends = np.where(first != 0, 0, terminals).astype(np.uint8)
         ends_l = ends.tolist()
         prev = self._last.get(actor, -1) if continues else -1
-        if prev >= 0 and (prev < self.oldest or self._terminals[prev % slots]):
+        if prev >= 0 and (prev < self._oldest or self._terminals[prev % slots]):
             prev = -1
         prev_stack = self._stack[prev % slots].tolist() if prev >= 0 else []
         stacks: list[list[int]] = []
@@ -141,14 +164,12 @@ class FrameRing:
         self._epsilons[idx] = epsilons
         if preds:
             self._next[np.asarray(preds) % slots] = succs
-        if self.listener is not None:
-            self.listener.inserted(idx, np.asarray(need) >= 0)
-        self.next_wid = base + n
+        self._next_wid = base + n
         self._last[actor] = base + n - 1
         self._held += len(succs)
-        self._evict_excess()
+        freed_after = self._evict_excess()
         self._size = None
-        return len(succs)
+        return Written(len(succs), freed_before, idx, np.asarray(need) >= 0, freed_after)
 
     def gather(self, sel: np.ndarray, n_step: int, probs: np.ndarray, prioritized: bool) -> Batch:
         """The batch of the transitions in slots ``sel``, each followed for up to ``n_step``
@@ -188,8 +209,8 @@ class FrameRing:
 
     def state(self) -> tuple[dict, dict]:
         """What a snapshot keeps: scalar fields and arrays."""
-        meta = {"capacity": self._capacity, "slots": self.slots, "oldest": self.oldest,
-                "next_wid": self.next_wid, "held": self._held, "last": self._last}
+        meta = {"capacity": self._capacity, "slots": self.slots, "oldest": self._oldest,
+                "next_wid": self._next_wid, "held": self._held, "last": self._last}
         return meta, {name: getattr(self, name) for name in self.ARRAYS}
 
     def restore(self, meta: dict, arrays) -> None:
@@ -197,30 +218,32 @@ class FrameRing:
             raise ValueError(f"snapshot holds capacity {meta['capacity']}, this replay {self._capacity}")
         for name in self.ARRAYS:
             getattr(self, name)[:] = arrays[name]
-        self.oldest, self.next_wid, self._held = meta["oldest"], meta["next_wid"], meta["held"]
+        self._oldest, self._next_wid, self._held = meta["oldest"], meta["next_wid"], meta["held"]
         self._last = {k: int(v) for k, v in meta["last"].items()}
         self._size = None
 
-    def _evict_excess(self) -> None:
-        """Drop the oldest frames until at most ``capacity`` transitions are held."""
+    def _evict_excess(self) -> np.ndarray:
+        """Drop the oldest frames until at most ``capacity`` transitions are held; returns
+        the slots freed."""
+        freed = []
         while self._held > self._capacity:
             excess = self._held - self._capacity
             # Reset frames are few, so the excess-th oldest transition is usually close.
-            end = min(self.next_wid, self.oldest + 2 * excess + 64)
-            pos = np.flatnonzero(self._need[np.arange(self.oldest, end) % self.slots] >= 0)
+            end = min(self._next_wid, self._oldest + 2 * excess + 64)
+            pos = np.flatnonzero(self._need[np.arange(self._oldest, end) % self.slots] >= 0)
             if len(pos) >= excess:
-                end = self.oldest + int(pos[excess - 1]) + 1
-            self._evict_before(end)
+                end = self._oldest + int(pos[excess - 1]) + 1
+            freed.append(self._evict_before(end))
+        return np.concatenate(freed) if freed else _NO_SLOTS
 
-    def _evict_before(self, wid: int) -> None:
-        """Drop every frame older than ``wid``."""
-        if wid <= self.oldest:
-            return
-        idx = np.arange(self.oldest, wid) % self.slots
+    def _evict_before(self, wid: int) -> np.ndarray:
+        """Drop every frame older than ``wid``; returns the slots freed."""
+        if wid <= self._oldest:
+            return _NO_SLOTS
+        idx = np.arange(self._oldest, wid) % self.slots
         self._held -= int(np.count_nonzero(self._need[idx] >= 0))
-        self.oldest = wid
-        if self.listener is not None and len(idx):
-            self.listener.evicted(idx[-self.slots:])
+        self._oldest = wid
+        return idx[-self.slots:]
 
 
 def empty_batch(n_step: int = 1, status: str = "ok") -> Batch:

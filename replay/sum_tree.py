@@ -21,6 +21,8 @@ class SumTree:
     def set(self, idx: np.ndarray, values: np.ndarray) -> None:
         """Set leaves ``idx`` (repeats: the last value wins) and refresh their ancestors."""
         node = self._leaves + np.asarray(idx, np.int64)
+        if node.size == 0:
+            return
         self._tree[node] = values
         node = np.unique(node >> 1)
         while node[0] >= 1:

@@ -12,7 +12,9 @@ from proto.keys import Keys
 from proto.messages import (FRAME_H, FRAME_W, CreditRequest, SampleRequest, TransitionChunk,
                             decode, encode)
 from proto.transport import open_client
-from replay.service import Replay, ReplaySettings, _queryable
+from replay.server import Replay
+from replay.service import _queryable
+from replay.settings import ReplaySettings
 
 
 def _replay_answering(session, keys: Keys):

@@ -63,7 +63,7 @@ def test_without_a_fill_the_spans_start_when_the_learner_trains():
 
 def test_the_baseline_table_is_written_through_as_the_fill_has_the_replay_write_it():
     table = baseline_table()
-    assert table.ring.next_wid >= table.ring.slots == FrameRing.slots_for(TABLE_CAPACITY)
+    assert table.ring.id_span[1] >= table.ring.slots == FrameRing.slots_for(TABLE_CAPACITY)
     # Full: what it holds short of its capacity are the episodes' reset frames.
     assert table.size >= 0.99 * TABLE_CAPACITY
 

@@ -10,12 +10,14 @@ from proto.keys import Keys
 from proto.messages import Credit, CreditRequest, ReplayStats, SampleRequest, Batch, decode, encode
 from proto.transport import open_client
 from replay.rate_limiter import SampleToInsertRatio
-from replay.service import Replay, ReplaySettings, _ActorStream
+from replay.server import Replay
+from replay.settings import ReplaySettings
+from replay.streams import ActorStream
 from synthetic import SyntheticActor
 
 
 def test_sequence_accounting():
-    s = _ActorStream()
+    s = ActorStream()
     assert s.accept(7, 0) is False  # the first chunk starts a stream: nothing to continue
     assert s.accept(7, 1) is True
     assert s.accept(7, 4) is False  # 2 and 3 lost
@@ -28,7 +30,7 @@ def test_sequence_accounting():
 
 
 def test_a_restarted_actor_is_a_new_stream_not_a_duplicate():
-    s = _ActorStream()
+    s = ActorStream()
     for seq in range(10):
         s.accept(100, seq)
     # The same id, restarted: its seq starts again at 0, and every chunk is stored.
@@ -93,24 +95,24 @@ def test_departed_actors_leave_the_stats_but_not_the_totals():
         for chunk in random_chunks(actor, 3, steps=10):
             replay.insert(chunk)
     replay.insert(next(random_chunks("gone", 1, steps=10)))  # seq 0 again: a duplicate
-    replay.streams["gone"].seen -= 61  # last heard from over a minute ago
+    replay.streams.by_actor["gone"].seen -= 61  # last heard from over a minute ago
     stats = replay.stats()
     assert set(stats.actors) == {"here"}
     assert stats.streams["chunks"] == 6 and stats.streams["duplicated"] == 1
 
 
 def test_policy_lag_counts_live_actors_only():
-    from learner.monitor import Monitor
-    monitor = Monitor()
-    monitor.alive = {"live"}
-    monitor.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40},
+    from learner.fleet import FleetCounters
+    fleet = FleetCounters()
+    fleet.alive = {"live"}
+    fleet.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40},
                                                      "departed": {"policy_version": 2}})
-    assert monitor.snapshot(weights_version=41)["policy_lag"] == 1
+    assert fleet.snapshot(weights_version=41)["policy_lag"] == 1
 
 
 def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_path):
     from bench.common import random_chunks
-    from learner.monitor import Monitor
+    from learner.fleet import FleetCounters
     settings = ReplaySettings(capacity=1000, min_size=10, samples_per_insert=0, snapshot_interval_s=0)
     old = Replay(settings)
     chunks = random_chunks("a", 6, steps=10)
@@ -120,8 +122,8 @@ def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_
     kept = old.inserted
     for chunk in chunks:
         old.insert(chunk)  # 30 more, after the snapshot: lost with the restart
-    monitor = Monitor()
-    monitor._on_replay(old.stats(), "")
+    fleet = FleetCounters()
+    fleet._on_replay(old.stats(), "")
     new = Replay(settings)
     new.load(tmp_path / "replay.npz")
     restarted = new.stats()
@@ -132,14 +134,14 @@ def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_
     for chunk in random_chunks("b", 5, steps=10):
         new.insert(chunk)
     assert new.stats().inserted > old.stats().inserted
-    monitor._on_replay(new.stats(), "")
-    monitor._on_replay(old.stats(), "")  # the departed one's last stats, late: ignored
-    row = monitor.snapshot(weights_version=1)
+    fleet._on_replay(new.stats(), "")
+    fleet._on_replay(old.stats(), "")  # the departed one's last stats, late: ignored
+    row = fleet.snapshot(weights_version=1)
     lost = old.inserted - kept
     assert (row["replay_restarts"], row["replay_lost_transitions"]) == (1, lost) and lost > 0
     assert row["transitions"] == new.inserted + lost, "every transition accepted, stored or lost"
     # A restarted learner carries the counters on, the replay's incarnation with them.
-    again = Monitor(monitor.carried())
+    again = FleetCounters(fleet.carried())
     again._on_replay(new.stats(), "")
     assert again.snapshot(weights_version=1)["transitions"] == new.inserted + lost
     assert again.replay_counters.restarts == 1
@@ -148,16 +150,16 @@ def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_
 def test_a_restarted_learner_waits_for_the_live_actors_own_versions():
     import threading
 
-    from learner.monitor import Monitor
+    from learner.fleet import FleetCounters
     from proto.messages import ActorStatus
-    monitor = Monitor()
-    monitor.alive = {"live"}
+    fleet = FleetCounters()
+    fleet.alive = {"live"}
     # The replay's stats name the version of the actor's last chunk: one behind.
-    monitor.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40}})
+    fleet.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40}})
     status = ActorStatus("live", 1, 100, 2, 41, 0.1, {}, 0.0)
-    threading.Timer(0.3, monitor._on_status, (status, "")).start()
+    threading.Timer(0.3, fleet._on_status, (status, "")).start()
     started = time.monotonic()
-    assert monitor.newest_policy_version(wait_s=5) == 41
+    assert fleet.newest_policy_version(wait_s=5) == 41
     assert 0.25 < time.monotonic() - started < 4
 
 
