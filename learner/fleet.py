@@ -11,7 +11,7 @@ import zenoh
 
 from proto.keys import Keys
 from proto.messages import ActorStatus, Episode, ReplayStats
-from proto.transport import Rejections, defended
+from proto.rejections import Rejections, defended
 
 log = logging.getLogger("learner")
 
@@ -84,8 +84,9 @@ class _ReplayCounters:
                 "incarnation": self.incarnation, "last": list(self.last) if self.last else None}
 
 
-class Monitor:
-    """Counters of the fleet: actor statuses, episodes, replay stats, liveness."""
+class FleetCounters:
+    """Counters of the fleet as the learner hears it: actor statuses, episodes, replay stats,
+    liveness; a checkpoint keeps them (``carried``) under ``"fleet"``."""
 
     def __init__(self, carried: dict | None = None) -> None:
         carried = carried or {}

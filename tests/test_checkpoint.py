@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from learner import checkpoint
-from learner.monitor import _ActorCount
+from learner.fleet import _ActorCount
 from learner.settings import LearnerSettings
 from learner.trainer import Trainer
 from proto.messages import Weights, decode

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from learner.service import batches_per_request, split
+from learner.prefetch import batches_per_request, split
 from learner.settings import LearnerSettings
 from learner.trainer import Trainer
 from proto.messages import STACK, Batch
