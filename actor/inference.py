@@ -2,9 +2,9 @@
 (so that an actor never imports torch: it starts seconds sooner).
 
 An actor scores one stack at a time, between two browser round trips, on one core. At
-batch 1 torch's per-operator cost and its small-matrix kernels dominate; the same layers as
-numpy matrix products take ~0.8 ms instead of ~1.1 ms (docs/benchmarks.md, "The full actor
-loop"). Results equal torch's to float32 rounding (tests/test_inference.py).
+batch 1 torch's per-operator cost and its small-matrix kernels dominate, and the same layers
+as numpy matrix products are faster (docs/benchmarks.md, "`dino bench env`"). Results equal
+torch's to float32 rounding (tests/test_inference.py).
 """
 from __future__ import annotations
 

@@ -24,7 +24,7 @@ compose      the same stack through docker compose (--scale actor=N), with --com
 Each figure is the median of --rounds spans (of the windows, when pinned). The target,
 ``keeps_of_baseline``: the median over the pinned distributed windows of each one's figure
 over the mean of the baseline windows around it, env steps/s and updates/s both >= 0.9.
-Past runs and the reasons behind each choice: docs/benchmarks.md, "Pipeline".
+Today's figures: docs/benchmarks.md, "`dino bench pipeline`"; past runs: docs/benchmarks-log.md.
 The final line is JSON.
 """
 from __future__ import annotations

@@ -13,9 +13,8 @@ from .loss import batch_loss
 from .settings import LearnerSettings, resolve_device
 
 
-# Adam's fused kernel, not torch's default on the CPU (a loop over the parameters): 0.96x
-# the CPU of a whole gradient step of the default network, 0.78x of the paper's
-# (docs/benchmarks.md, "Adam's kernels").
+# Adam's fused kernel, not torch's default on the CPU (a loop over the parameters): less CPU
+# per gradient step (docs/benchmarks.md, "`dino bench optimizer`").
 ADAM_KERNEL = {"fused": True, "foreach": None}
 
 
@@ -23,7 +22,8 @@ def configure_torch(settings: LearnerSettings) -> None:
     """torch's settings for a training process, on the calling thread (and the threads it
     starts after): ``torch_threads`` CPU threads, and subnormal floats (below 1.2e-38) as
     zero, as TensorFlow has them on CPUs: trained on the game's frames, the gradient steps
-    met enough of them to take 8-11 % longer (docs/benchmarks.md, "Learner")."""
+    met enough of them to take measurably longer (docs/benchmarks-log.md, "Subnormal
+    floats")."""
     torch.set_num_threads(settings.torch_threads)
     torch.set_flush_denormal(True)
 

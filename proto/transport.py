@@ -33,8 +33,8 @@ def base_config(mode: str, shm_pool: int = 0) -> zenoh.Config:
     # reads such messages; a session given ``shm_pool`` writes its large ones there (the
     # replay's batches, the actors' chunks, the learner's weights). Where the peer cannot map
     # the pool (another host or container), or a message is larger than the pool or finds
-    # it full, the bytes go over TCP. Measured: half the CPU per batch of TCP
-    # (docs/benchmarks.md, "Replay").
+    # it full, the bytes go over TCP, at about twice the CPU per batch (docs/benchmarks.md,
+    # "`dino bench replay`").
     c.insert_json5("transport/shared_memory/enabled", "true")
     insert_values(c, "transport/shared_memory/transport_optimization", enabled=shm_pool > 0)
     if shm_pool:  # the pool is made on the first large message, which goes over TCP
