@@ -229,9 +229,8 @@ def summarize(results: list[EpisodeResult]) -> dict:
     }
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dino eval", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_flags(p: argparse.ArgumentParser) -> None:
+    p.description = __doc__.split("\n\n")[0]
     p.add_argument("--policy", default="scripted",
                    help=f"{', '.join(BASELINES)}, best (the shipped agent), or a checkpoint: a "
                         f"Weights file or a folder holding {WEIGHTS_FILE} (default: scripted)")
@@ -255,12 +254,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="PATH", default=None,
                    help="also write the final JSON (with every episode) to this file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.episodes < 1:
         parser.error("--episodes must be 1 or more")
     if args.max_steps < 0 or args.frame_skip < 1:
@@ -344,7 +340,3 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(json.dumps(summary, indent=1) + "\n")
     print(json.dumps({k: v for k, v in summary.items() if k != "results"}))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import signal
@@ -22,6 +23,9 @@ COMMANDS = {
     "secrets": "make a run's credentials (dino up does it itself; compose needs them first)",
     "bench": "run a benchmark; it prints a final JSON line",
 }
+# The commands that run no service: each a module of cli/ with add_flags(parser) and
+# run(args, parser), which returns the exit status.
+TOOLS = {"eval": "cli.evaluate", "report": "cli.report", "secrets": "cli.secrets"}
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -45,8 +49,17 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
-def _add_options(command: str, parser: argparse.ArgumentParser, preset: str) -> None:
+def _add_options(command: str, parser: argparse.ArgumentParser, argv: list[str]) -> None:
     """The flags of one command; imported only when that command runs (services stay lean)."""
+    if command in TOOLS:
+        importlib.import_module(TOOLS[command]).add_flags(parser)
+        return
+    if command == "bench":  # the benchmark reads the flags after its name itself
+        parser.add_argument("name", choices=BENCHES, help="what to measure")
+        parser.add_argument("flags", nargs=argparse.REMAINDER,
+                            help="the benchmark's own flags (dino bench NAME --help)")
+        return
+    preset = preset_name(argv)
     if preset not in PRESETS:
         parser.error(f"unknown preset {preset!r} (--preset or DINO_PRESET): choose one of "
                      f"{', '.join(PRESETS)}")
@@ -56,43 +69,38 @@ def _add_options(command: str, parser: argparse.ArgumentParser, preset: str) -> 
     if command == "up":
         from .up import add_up_options
         add_up_options(parser, PRESETS[preset])
-    elif command in SERVICES:
+    else:
         add_settings(parser, SERVICES[command].settings, PRESETS[preset])
-    elif command == "bench":
-        parser.add_argument("name", choices=BENCHES, help="what to measure (then its own flags)")
 
 
-def _parser(argv: list[str]) -> argparse.ArgumentParser:
+def _parser(argv: list[str]) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser | None]:
+    """The ``dino`` parser, and the parser of the command ``argv`` names (None: none), the
+    only one given its flags."""
     parser = OneLineParser(prog="dino", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     chosen = next((a for a in argv if not a.startswith("-")), None)
+    command_parser = None
     for command, help_text in COMMANDS.items():
         p = sub.add_parser(command, help=help_text)
         if command == chosen:
-            _add_options(command, p, preset_name(argv))
-    return parser
+            _add_options(command, p, argv)
+            command_parser = p
+    return parser, command_parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    # These parse their own flags (and their own --help).
-    if argv[:1] == ["eval"]:
-        from .evaluate import main as evaluate
-        return evaluate(argv[1:])
-    if argv[:1] == ["secrets"]:
-        from .secrets import main as secrets
-        return secrets(argv[1:])
-    if argv[:1] == ["report"]:
-        from .report import main as report
-        return report(argv[1:])
-    if argv[:1] == ["bench"] and argv[1:2] and argv[1] in BENCHES:
-        import importlib
-        return importlib.import_module(f"bench.{argv[1]}").main(argv[2:])
-    parser = _parser(argv)
-    args = parser.parse_args(argv)
+    parser, command = _parser(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # told by the command's parser, whose --help lists its flags
+        (command or parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+    if args.command in TOOLS:
+        return importlib.import_module(TOOLS[args.command]).run(args, command)
+    if args.command == "bench":
+        return importlib.import_module(f"bench.{args.name}").main(args.flags)
     if args.command == "up":
         from .up import run_up, up_settings
-        up, services = up_settings(args, parser)
+        up, services = up_settings(args, command)
         _setup_logging("up")
         return run_up(up, services, _stop_on_signals(), argv, args.preset)
     service = SERVICES[args.command]

@@ -8,20 +8,24 @@ import argparse
 import sys
 from pathlib import Path
 
+from report.results import Run, run_folders
+from report.tables import write_readme_table, write_report
 
-def main(argv: list[str] | None = None) -> int:
-    from report.results import Run, run_folders
-    from report.tables import write_readme_table, write_report
 
-    p = argparse.ArgumentParser(prog="dino report", description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
-                   help="run folders (runs/<run> or results/<run>), or a folder of them (results/)")
-    p.add_argument("--out", default="docs/results",
-                   help="folder of the figures; the report is <out>.md (default: docs/results)")
-    p.add_argument("--readme", metavar="PATH",
-                   help="also rewrite the short results table between <!-- results --> and "
-                        "<!-- /results --> in this file (README.md)")
-    args = p.parse_args(argv)
+def add_flags(parser: argparse.ArgumentParser) -> None:
+    parser.description = __doc__.split("\n\n")[0]
+    parser.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                        help="run folders (runs/<run> or results/<run>), or a folder of them "
+                             "(results/)")
+    parser.add_argument("--out", default="docs/results",
+                        help="folder of the figures; the report is <out>.md (default: "
+                             "docs/results)")
+    parser.add_argument("--readme", metavar="PATH",
+                        help="also rewrite the short results table between <!-- results --> and "
+                             "<!-- /results --> in this file (README.md)")
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         runs = [Run.load(path) for path in run_folders(args.runs)]
         if args.readme:

@@ -1,6 +1,7 @@
 """``dino secrets``: make (or complete) a run's credentials, for dino up's router or compose."""
 from __future__ import annotations
 
+import argparse
 import os
 import socket
 import sys
@@ -10,10 +11,8 @@ from proto.access import (ROLES, SHARED_ACTOR, TLS, USERS, CredentialsError, act
                           ensure_secrets, ensure_tls, read_users, secrets_dir)
 
 
-def main(argv: list[str]) -> int:
-    from .main import OneLineParser
-
-    parser = OneLineParser(prog="dino secrets", description=__doc__)
+def add_flags(parser: argparse.ArgumentParser) -> None:
+    parser.description = __doc__
     parser.add_argument("--run", default="dino", help="run id (default: dino)")
     parser.add_argument("--runs-dir", default="runs", help="folder of runs/<run>/ (default: runs)")
     parser.add_argument("--dir", default="", help="write here instead of <runs-dir>/<run>/secrets "
@@ -30,7 +29,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--owner", default="", metavar="UID[:GID]",
                         help="give the files to this user, the one the containers run as "
                              "(10001 for docker/Dockerfile's images); needs root")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     folder = Path(args.dir) if args.dir else secrets_dir(args.runs_dir, args.run)
     try:
         written = [p.name for p in ensure_secrets(folder, args.actor)]

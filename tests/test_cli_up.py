@@ -18,8 +18,8 @@ def _no_dino_env(monkeypatch):
 
 def _up(*argv):
     argv = ["up", *argv]
-    parser = _parser(argv)
-    return up_settings(parser.parse_args(argv), parser)
+    parser, up = _parser(argv)
+    return up_settings(parser.parse_args(argv), up)
 
 
 def test_every_service_field_is_reachable_with_its_own_default():

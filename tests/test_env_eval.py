@@ -1,11 +1,11 @@
-"""``dino eval`` (cli.evaluate.main) on the real game, with a checkpoint as the policy."""
+"""``dino eval`` on the real game, with a checkpoint as the policy."""
 import json
 
 import pytest
 import torch
 
 from actor.browser import BrowserMissing, check_installed
-from cli.evaluate import main
+from cli.main import main as dino
 from proto.messages import encode
 from proto.network import QNetwork, to_weights
 
@@ -13,6 +13,11 @@ try:
     check_installed()
 except BrowserMissing as exc:
     pytest.skip(str(exc), allow_module_level=True)
+
+
+def main(argv: list[str]) -> int:
+    """``dino eval ARGV``."""
+    return dino(["eval", *argv])
 
 
 def _summary(capsys) -> tuple[dict, str]:

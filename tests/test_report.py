@@ -3,9 +3,14 @@ import dataclasses
 import json
 import re
 
+from cli.main import main as dino
 from cli.presets import PRESETS
-from cli.report import main
 from cli.services import SERVICES
+
+
+def main(argv: list[str]) -> int:
+    """``dino report ARGV``."""
+    return dino(["report", *argv])
 
 
 def _settings(preset: str, algo: str, seed: int, replay=None, **learner) -> dict:
