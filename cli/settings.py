@@ -1,8 +1,8 @@
 """Command-line flags and environment variables from a settings dataclass.
 
 Each field becomes ``--field-name`` with the field's docstring as help; the environment
-variable ``DINO_FIELD_NAME`` overrides the default (for containers), and a flag overrides
-both. A field typed ``Literal[...]`` accepts only those values.
+variable ``DINO_FIELD_NAME`` (or another prefix a command names) overrides the default (for
+containers), and a flag overrides both. A field typed ``Literal[...]`` accepts only those values.
 """
 from __future__ import annotations
 
@@ -51,6 +51,7 @@ class Option:
     default: typing.Any
     doc: str
     bounds: Range | None = None
+    env_prefix: str = "DINO_"
 
     @property
     def dest(self) -> str:
@@ -58,7 +59,7 @@ class Option:
 
     @property
     def env(self) -> str:
-        return "DINO_" + self.dest.upper()
+        return self.env_prefix + self.dest.upper()
 
     def convert(self, text: str):
         if self.kind is bool:
@@ -69,8 +70,10 @@ class Option:
         return value
 
 
-def options(cls, defaults: dict | None = None) -> list[Option]:
-    """The flags of dataclass ``cls``; ``defaults`` replace some fields' own defaults."""
+def options(cls, defaults: dict | None = None, env_prefix: str = "DINO_") -> list[Option]:
+    """The flags of dataclass ``cls``; ``defaults`` replace some fields' own defaults (None:
+    no default, the field's doc says what then), and ``env_prefix`` starts the names of their
+    environment variables."""
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls, include_extras=True)
     out = []
@@ -83,7 +86,7 @@ def options(cls, defaults: dict | None = None) -> list[Option]:
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         default = (defaults or {}).get(f.name, default)
         out.append(Option(f.name, "--" + f.name.replace("_", "-"), kind, choices,
-                          default, docs.get(f.name, ""), bounds))
+                          default, docs.get(f.name, ""), bounds, env_prefix))
     return out
 
 
@@ -102,9 +105,9 @@ def add_options(parser: argparse.ArgumentParser, opts: list[Option]) -> None:
             if o.choices and default not in o.choices:
                 parser.error(f"environment variable {o.env}={text!r} is not one of "
                              f"{', '.join(map(str, o.choices))}")
-        common = {"default": default, "dest": o.dest,
-                  "help": f"{o.doc} (default: {default}; "
-                          f"{'' if o.bounds is None else f'{o.bounds}; '}env {o.env})"}
+        told = [*([] if default is None else [f"default: {default}"]),
+                *([] if o.bounds is None else [str(o.bounds)]), f"env {o.env}"]
+        common = {"default": default, "dest": o.dest, "help": f"{o.doc} ({'; '.join(told)})"}
         if o.kind is bool:
             parser.add_argument(o.flag, type=_parse_bool, nargs="?", const=True, metavar="BOOL",
                                 **common)
