@@ -56,8 +56,9 @@ def _add_options(command: str, parser: argparse.ArgumentParser, argv: list[str])
         return
     if command == "bench":  # the benchmark reads the flags after its name itself
         parser.add_argument("name", choices=BENCHES, help="what to measure")
-        parser.add_argument("flags", nargs=argparse.REMAINDER,
-                            help="the benchmark's own flags (dino bench NAME --help)")
+        flags = parser.add_argument("flags", nargs=argparse.REMAINDER,
+                                    help="the benchmark's own flags (dino bench NAME --help)")
+        flags.required = False  # else a missing name is told as "name, flags" missing
         return
     preset = preset_name(argv)
     if preset not in PRESETS:

@@ -1,7 +1,10 @@
 """Bad input: one line that names the fix, a non-zero exit, no traceback."""
+import subprocess
+import sys
+
 import pytest
 
-from conftest import dino
+from conftest import ROOT, dino
 
 
 def _run(*args, env=None, timeout=60):
@@ -39,6 +42,40 @@ def test_bad_flags(args, words):
         assert word in line
 
 
+@pytest.mark.parametrize("argv", [
+    ("up", "--no-such-flag"), ("router", "--no-such-flag"), ("replay", "--no-such-flag"),
+    ("learner", "--no-such-flag"), ("actor", "--no-such-flag"), ("eval", "--no-such-flag"),
+    ("report", "results", "--no-such-flag"), ("secrets", "--no-such-flag"),
+    ("bench", "--no-such-flag", "env"),  # after its name, a flag is the benchmark's own
+])
+def test_every_command_answers_a_bad_flag_with_one_line(argv):
+    """Every command is parsed by the one parser: one line on stderr, from the command's
+    own parser, which names the flag and the help that lists the right ones."""
+    out = subprocess.run([sys.executable, "-m", "cli", *argv], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.count("\n") == 1 and out.stderr.endswith("\n"), out.stderr
+    assert "unrecognized arguments: --no-such-flag" in out.stderr
+    assert f"(see 'dino {argv[0]} --help')" in out.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (("bench", "nope"), ["dino bench", "invalid choice: 'nope'", "pipeline", "--help"]),
+    (("bench",), ["dino bench", "required: name", "--help"]),
+    (("eval", "--episodes", "0"), ["dino eval", "--episodes", "expected 1 or more"]),
+    (("eval", "--workers", "2", "--record", "x.gif"), ["--workers must be 1 with --record"]),
+    (("eval", "--n-actions", "4"), ["--n-actions", "invalid choice", "2, 3"]),
+    (("report",), ["dino report", "RUN_DIR", "--help"]),
+    (("secrets", "--tls", "yes"), ["dino secrets", "unrecognized arguments: yes"]),
+])
+def test_the_commands_that_run_no_service(args, words):
+    rc, out = _run(*args)
+    line = _one_line(out)
+    assert rc == 2
+    for word in words:
+        assert word in line
+
+
 @pytest.mark.parametrize("env, words", [
     ({"DINO_ACTORS": "many"}, ["DINO_ACTORS", "int"]),
     ({"DINO_ALGO": "ppo"}, ["DINO_ALGO", "ddqn"]),
@@ -56,13 +93,23 @@ def test_bad_environment_variable(env, words):
 def test_every_number_a_service_takes_has_a_range():
     """A flag out of its range is one line at the start, not a traceback deep in the
     service: every int and float setting declares its range (a seed may be any int)."""
+    from actor.evaluation import EvalSettings
     from cli.services import SERVICES
     from cli.settings import options
     from cli.up import UpSettings
-    for cls in (*(s.settings for s in SERVICES.values()), UpSettings):
+    for cls in (*(s.settings for s in SERVICES.values()), UpSettings, EvalSettings):
         for o in options(cls):
             if o.kind in (int, float) and o.choices is None and o.name != "seed":
                 assert o.bounds is not None, f"{cls.__name__}.{o.name} has no Range"
+
+
+def test_eval_s_policy_flag_names_every_policy():
+    from actor.evaluation import EvalSettings
+    from actor.policies import BASELINES
+    from cli.settings import field_docs
+    from proto.runs import WEIGHTS_FILE
+    doc = field_docs(EvalSettings)["policy"]
+    assert all(name in doc for name in (*BASELINES, "best", WEIGHTS_FILE)), doc
 
 
 def test_resume_modes():
