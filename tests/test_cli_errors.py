@@ -33,6 +33,13 @@ def _one_line(out: str) -> str:
     (("actor", "--chunk-steps", "5000"), ["--chunk-steps", "from 1 to 1024"]),
     (("up", "--log-interval-s", "0"), ["--log-interval-s", "expected more than 0"]),
     (("learner", "--lr", "fast"), ["--lr", "invalid float value", "fast"]),
+    (("bench", "nope"), ["dino bench", "invalid choice: 'nope'", "pipeline", "--help"]),
+    (("bench",), ["dino bench", "required: name", "--help"]),
+    (("eval", "--episodes", "0"), ["dino eval", "--episodes", "expected 1 or more"]),
+    (("eval", "--workers", "2", "--record", "x.gif"), ["--workers must be 1 with --record"]),
+    (("eval", "--n-actions", "4"), ["--n-actions", "invalid choice", "2, 3"]),
+    (("report",), ["dino report", "RUN_DIR", "--help"]),
+    (("secrets", "--tls", "yes"), ["dino secrets", "unrecognized arguments: yes"]),
 ])
 def test_bad_flags(args, words):
     rc, out = _run(*args)
@@ -57,23 +64,6 @@ def test_every_command_answers_a_bad_flag_with_one_line(argv):
     assert out.stderr.count("\n") == 1 and out.stderr.endswith("\n"), out.stderr
     assert "unrecognized arguments: --no-such-flag" in out.stderr
     assert f"(see 'dino {argv[0]} --help')" in out.stderr
-
-
-@pytest.mark.parametrize("args, words", [
-    (("bench", "nope"), ["dino bench", "invalid choice: 'nope'", "pipeline", "--help"]),
-    (("bench",), ["dino bench", "required: name", "--help"]),
-    (("eval", "--episodes", "0"), ["dino eval", "--episodes", "expected 1 or more"]),
-    (("eval", "--workers", "2", "--record", "x.gif"), ["--workers must be 1 with --record"]),
-    (("eval", "--n-actions", "4"), ["--n-actions", "invalid choice", "2, 3"]),
-    (("report",), ["dino report", "RUN_DIR", "--help"]),
-    (("secrets", "--tls", "yes"), ["dino secrets", "unrecognized arguments: yes"]),
-])
-def test_the_commands_that_run_no_service(args, words):
-    rc, out = _run(*args)
-    line = _one_line(out)
-    assert rc == 2
-    for word in words:
-        assert word in line
 
 
 @pytest.mark.parametrize("env, words", [
