@@ -13,6 +13,7 @@ import numpy as np
 
 from cli.presets import DEFAULT
 
+from . import collapse
 from .results import Run, defaults, group, seed_std
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
@@ -312,6 +313,35 @@ def goal(runs: list[Run]) -> str:
     return "\n\n".join(lines)
 
 
+def collapse_table(runs: list[Run]) -> str:
+    """Each run around its first long training episode (``collapse.first_collapse``)."""
+    rows = ["| run | replay capacity | first long episode: index, steps | replay below top "
+            "speed: as it began, as it ended | mean speed held as it ended | next "
+            f"{collapse.AFTER} episodes: median steps (min-max) | no collapse (median >= "
+            f"{collapse.HOLDS:,}) |", "|---|---|---|---|---|---|---|"]
+    tops = []
+    for r in runs:
+        c = collapse.first_collapse(r)
+        if c is None:
+            continue
+        tops.append(collapse.top_speed_step(collapse.speed_curve(r.episodes)))
+        nxt = c.next_lengths
+        verdict = {True: "yes", False: "**no**", None: f"{len(nxt)} episodes followed"}[c.holds]
+        rows.append(f"| {r.name} | {collapse.capacity_of(r):,} | {c.index}, {c.length:,} | "
+                    f"{c.before.below_top:.1%}, {c.after.below_top:.1%} | "
+                    f"{c.after.mean_speed:.2f} | "
+                    f"{c.next_median or 0:,.0f} ({min(nxt, default=0):,}-{max(nxt, default=0):,}) "
+                    f"| {verdict} |")
+    if not tops:
+        return f"No run of one actor had a training episode of {collapse.LONG:,} steps or more."
+    return "\n\n".join([
+        f"The first training episode of {collapse.LONG:,} steps or more in each run of one actor, "
+        "and what the replay held around it, reconstructed from the run's episodes (a FIFO of "
+        "its capacity, sampled uniformly: what it samples is what it holds). The game reaches "
+        f"its top speed at step {min(tops):,}-{max(tops):,} of an episode (measured from the "
+        "episodes' speed at their end).", "\n".join(rows)])
+
+
 def write_report(runs: list[Run], out: Path) -> Path:
     from . import plots
 
@@ -338,6 +368,7 @@ def write_report(runs: list[Run], out: Path) -> Path:
         "## Ablations of the best configuration", ablations(runs),
         "## Each run: how far it got, and what limited it", per_run_table(runs),
         "## Where the agent dies", deaths_table(runs),
+        "## After a long episode", collapse_table(runs),
         "## Figures",
         *[f"![{title}]({rel}/{name})\n\n*{title}*" for name, title in figures],
     ]

@@ -188,3 +188,34 @@ def test_the_readme_table_is_rewritten_from_the_runs(tmp_path, capsys):
     assert main([str(r) for r in runs] + ["--out", str(tmp_path / "results"),
                                           "--readme", str(readme)]) == 2
     assert "no <!-- results -->" in capsys.readouterr().err and readme.read_text() == "no block\n"
+
+
+def test_what_the_replay_held_around_the_first_long_episode(tmp_path):
+    """Reconstructed from the episodes: a FIFO of the run's capacity, the game's speed by step
+    measured from the episodes' ends."""
+    from report.collapse import first_collapse, speed_curve, top_speed_step
+    from report.results import Run
+
+    d = _run(tmp_path, "r", "ddqn", 0, 100, replay={"capacity": 1_000}, dueling=True)
+    # Speed 6 at step 0, +0.01 a step, top speed 8 from step 200; then a 40,000-step
+    # episode and twelve short ones.
+    lengths = [100, 150, 200, 300] * 3 + [40_000] + [50] * 12
+    episodes = [{"time": 1000.0 + i, "env_steps": 0, "actor": "actor-0", "score": 1,
+                 "length": n, "truncated": False, "speed": min(8.0, 6.0 + 0.01 * n),
+                 "obstacle": "cactusSmall"} for i, n in enumerate(lengths)]
+    (d / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in episodes))
+    run = Run.load(d)
+    curve = speed_curve(run.episodes)
+    assert top_speed_step(curve) == 200 and curve[150] == 7.5
+    c = first_collapse(run)
+    assert (c.index, c.length, c.next_lengths) == (12, 40_000, [50] * 10)
+    # Before it: the newest 1,000 steps are episodes of 300, 200, 150, 100 and the last 250
+    # steps of a 300.
+    assert c.before.transitions == 1_000
+    assert c.before.below_top == (200 + 200 + 150 + 100 + 150) / 1_000
+    # After it: its last 1,000 steps, all at top speed.
+    assert (c.after.below_top, c.after.mean_speed) == (0.0, 8.0)
+    assert c.next_median == 50 and c.holds is False
+    assert main([str(d), "--out", str(tmp_path / "out")]) == 0
+    assert "| r | 1,000 | 12, 40,000 | 80.0%, 0.0% | 8.00 | 50 (50-50) | **no** |" \
+        in (tmp_path / "out.md").read_text()
