@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cli.settings import to_flags
+from cli.flags import to_flags
 from learner.settings import LearnerSettings, resolve_device
 from learner.trainer import Trainer, configure_torch
 from proto.heap import tune_heap

@@ -19,7 +19,7 @@ from actor.evaluation import (BASELINE_ACTIONS, GAME_DEFAULTS, GAME_FIELDS, Eval
                               Recorder, evaluate, load_policy)
 from actor.settings import ActorSettings
 
-from .settings import Option, add_options, options, settings_from
+from .flags import Option, add_options, options, settings_from
 
 ENV_PREFIX = "DINO_EVAL_"  # not the services' DINO_*, which an actor's container sets
 N_ACTIONS = (f"2 (noop, jump) or 3 (noop, jump, duck); default: the checkpoint's, else "

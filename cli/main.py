@@ -11,7 +11,7 @@ import threading
 
 from .presets import PRESETS, preset_name
 from .services import SERVICES
-from .settings import add_settings, settings_from
+from .flags import add_settings, settings_from
 
 BENCHES = ("env", "learner", "optimizer", "pipeline", "replay")
 

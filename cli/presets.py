@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 
-from .settings import flag_value
+from .flags import flag_value
 
 DEFAULT = "best"
 

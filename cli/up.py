@@ -29,7 +29,7 @@ from proto.transport import DEFAULT_ROUTER, endpoint_host
 
 from .presets import PRESETS
 from .services import SERVICES
-from .settings import Option, add_options, options, to_flags
+from .flags import Option, add_options, options, to_flags
 
 log = logging.getLogger("up")
 

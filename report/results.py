@@ -15,7 +15,7 @@ import numpy as np
 
 from cli.presets import PRESETS
 from cli.services import SERVICES
-from cli.settings import flag_value
+from cli.flags import flag_value
 
 # Settings that say how a run was carried out, not what was trained: they do not name a
 # configuration.

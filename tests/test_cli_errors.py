@@ -85,7 +85,7 @@ def test_every_number_a_service_takes_has_a_range():
     service: every int and float setting declares its range (a seed may be any int)."""
     from actor.evaluation import EvalSettings
     from cli.services import SERVICES
-    from cli.settings import options
+    from cli.flags import options
     from cli.up import UpSettings
     for cls in (*(s.settings for s in SERVICES.values()), UpSettings, EvalSettings):
         for o in options(cls):
@@ -96,7 +96,7 @@ def test_every_number_a_service_takes_has_a_range():
 def test_eval_s_policy_flag_names_every_policy():
     from actor.evaluation import EvalSettings
     from actor.policies import BASELINES
-    from cli.settings import field_docs
+    from cli.flags import field_docs
     from proto.runs import WEIGHTS_FILE
     doc = field_docs(EvalSettings)["policy"]
     assert all(name in doc for name in (*BASELINES, "best", WEIGHTS_FILE)), doc
@@ -105,7 +105,7 @@ def test_eval_s_policy_flag_names_every_policy():
 def test_resume_modes():
     import argparse
 
-    from cli.settings import add_settings
+    from cli.flags import add_settings
     from replay.settings import ReplaySettings
     parser = argparse.ArgumentParser()
     add_settings(parser, ReplaySettings)
