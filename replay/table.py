@@ -97,7 +97,7 @@ class Table:
 
     def load(self, path: Path) -> dict:
         """Restore a snapshot written by ``save`` into this (empty) table, its counters too;
-        returns its extra."""
+        returns the extra it was saved with."""
         with np.load(path) as data:
             meta = json.loads(data["meta"].tobytes())
             if (meta["capacity"], meta["prioritized"]) != (self.capacity, self.prioritized):
@@ -107,6 +107,6 @@ class Table:
                     f"{self.prioritized})")
             self.ring.restore(meta, data)
             self.selector.restore(meta, data)
-        extra = meta["extra"]
-        self.inserted, self.sampled = extra["inserted"], extra["sampled"]
+        extra = dict(meta["extra"])
+        self.inserted, self.sampled = extra.pop("inserted"), extra.pop("sampled")
         return extra

@@ -468,12 +468,13 @@ def test_snapshot_round_trip(tmp_path):
     b = ring.sample(8, np.random.default_rng(0))
     ring.update_priorities(b.ids, np.full(len(b), 7.0))
     path = tmp_path / "replay.npz"
-    ring.save(path, {"inserted": 150})
+    ring.save(path, {"streams": {"a0": {}}})
     assert [p.name for p in tmp_path.iterdir()] == ["replay.npz"]
 
     copy = Table(200, prioritized=True)
-    assert copy.load(path) == {"inserted": 150}
+    assert copy.load(path) == {"streams": {"a0": {}}}
     assert copy.size == ring.size
+    assert (copy.inserted, copy.sampled) == (ring.inserted, ring.sampled) == (ring.inserted, 8)
     x = ring.sample(32, np.random.default_rng(5))
     y = copy.sample(32, np.random.default_rng(5))
     for name in ("frames", "actions", "rewards", "terminals", "ids", "probs"):
