@@ -96,6 +96,7 @@ def test_only_the_replay_answers_its_queries(secured):
     assert set(tokens) == {t.alive("actor", "a0")}
 
 
+@pytest.mark.slow
 def test_a_client_without_credentials_gets_no_session(secured):
     endpoint, _, _ = secured
     started = time.monotonic()
@@ -104,6 +105,7 @@ def test_a_client_without_credentials_gets_no_session(secured):
     print(f"figures: refused after {time.monotonic() - started:.1f} s")
 
 
+@pytest.mark.slow
 def test_a_wrong_password_gets_one_line_and_exit_1(secured, tmp_path):
     endpoint, secrets, _ = secured
     wrong = tmp_path / "wrong"

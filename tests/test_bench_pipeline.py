@@ -41,6 +41,7 @@ def _growing(rows: list[dict]):
     return read
 
 
+@pytest.mark.slow
 def test_spans_start_once_the_replay_has_inserted_the_fill():
     spans = measure_metrics_spans(_growing(_rows()), 2, rounds=2, seconds=2.0,
                                   warmup_timeout_s=60, fill=1000)
@@ -103,6 +104,7 @@ def test_a_window_counts_each_actors_env_steps_between_its_own_statuses():
         rate(statuses, 2, since=10.2, until=11.6)  # a: 11.0 alone; b: 10.5, 11.5
 
 
+@pytest.mark.slow
 def test_a_paused_loop_does_no_work_until_it_is_resumed():
     with BaselineLoops(0, learner=True) as loops:
         loops.span(0.5)  # its first steps

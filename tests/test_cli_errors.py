@@ -131,6 +131,7 @@ def test_no_router(service, router_endpoint):
     assert router_endpoint in line and "dino router" in line
 
 
+@pytest.mark.slow
 def test_a_service_that_cannot_start_stops_dino_up(tmp_path, router_endpoint):
     """Restarting cannot fix a start-up error: dino up stops, with the service's own line."""
     rc, out = _run("up", "--run", "nothing-here", "--resume", "yes", "--router", router_endpoint,

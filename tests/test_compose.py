@@ -18,7 +18,8 @@ import pytest
 
 from conftest import ROOT, free_port, wait_for
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="podman, apt and debootstrap need root")
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(os.geteuid() != 0, reason="podman, apt and debootstrap need root")]
 
 COMPOSE_FILE = ROOT / "docker-compose.yml"
 SERVICES = ("router", "replay", "learner", "actor")

@@ -134,6 +134,7 @@ def test_the_normal_game(env):
     assert cfg["hasSlowdown"] is False and cfg["config"]["speed"] == 6
 
 
+@pytest.mark.slow
 def test_deterministic_across_resets_and_browsers(env):
     actions = _actions(300)
     first, scores = _play(env, 11, actions)

@@ -63,6 +63,7 @@ def test_bad_input_gets_one_line(tmp_path, capsys):
     assert ".gif or .mp4" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_episode_i_is_seed_plus_i_whichever_browser_plays_it(tmp_path, capsys):
     """Two browsers play the same episodes as one; any episode plays again alone."""
     torch.manual_seed(5)

@@ -4,6 +4,8 @@ import signal
 
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+import pytest
+
 from conftest import dino, wait_for
 from learner.settings import LearnerSettings
 from proto.keys import Keys
@@ -11,6 +13,8 @@ from proto.messages import Weights, decode
 from proto.network import QNetwork
 from proto.transport import open_client
 from synthetic import SyntheticActor
+
+pytestmark = pytest.mark.slow
 
 
 def _rows(path):

@@ -15,6 +15,7 @@ import pytest
 from conftest import ROOT, wait_for
 
 pytestmark = [
+    pytest.mark.slow,
     pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root"),
     pytest.mark.skipif(shutil.which("ip") is None, reason="needs iproute2's ip"),
 ]

@@ -171,6 +171,7 @@ def _stats(session, keys) -> ReplayStats | None:
     return decode(got[-1], ReplayStats) if got else None
 
 
+@pytest.mark.slow
 def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
     run, keys = "snap", Keys("snap")
     args = ["replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),

@@ -3,7 +3,11 @@ import json
 import signal
 import time
 
+import pytest
+
 from conftest import dino, wait_for
+
+pytestmark = pytest.mark.slow
 
 
 def _rows(path):
