@@ -15,8 +15,15 @@ README = Path(__file__).with_name("README.md")
 BLOCK = re.compile(r"(<!-- fields:(\w+) -->\n).*?(<!-- /fields -->)", re.S)
 
 
+def _older(kind) -> str:
+    """What a receiver makes of the earlier versions it still accepts."""
+    return "".join(f" (version {v} is still accepted, read as " +
+                   ", ".join(f"`{k}` `{x}`" for k, x in values.items()) + ")"
+                   for v, values in sorted(kind.OLDER.items()))
+
+
 def table(kind) -> str:
-    rows = [f"Version {kind.VERSION}; a payload of at most {kind.MAX_BYTES:,} bytes.", "",
+    rows = [f"Version {kind.VERSION}{_older(kind)}; a payload of at most {kind.MAX_BYTES:,} bytes.", "",
             "| field | type | values | meaning |", "|---|---|---|---|"]
     for f in kind.FIELDS:
         wire, values = f.kind.doc()

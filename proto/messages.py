@@ -12,7 +12,8 @@ import zlib
 
 import msgpack
 
-from .schema import Array, Bool, Counts, Field, Float, Int, Str, WireError, build, from_wire, to_wire
+from .schema import (CODECS, Array, Bool, Counts, Encoded, Field, Float, Int, Str, WireError, build,
+                     from_wire, to_wire)
 
 FRAME_H = 80
 FRAME_W = 80
@@ -39,11 +40,14 @@ EPSILON = Float(0.0, 1.0)
 
 
 def _steps(lo: int, hi: int, of: str, doc: str) -> Field:
-    return Field("n", Int(lo, hi), doc, size_of=lambda m: len(getattr(m, of)))
+    return Field("n", Int(lo, hi), doc, computed=lambda m: len(getattr(m, of)))
 
 
-TransitionChunk = build("TransitionChunk", "chunk", 2, MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4 * KB,
-        "Consecutive steps of one actor; each 80x80 frame crosses the wire once.", [
+FRAME_CODEC = "zstd"
+"""The codec this side writes a chunk's frames in (proto/README.md, "Frame codec")."""
+
+TransitionChunk = build("TransitionChunk", "chunk", 3, MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4 * KB,
+        "Consecutive steps of one actor; each 80x80 frame crosses the wire once, compressed.", [
     ACTOR,
     Field("incarnation", Int(), "the actor process's life: chosen at process start, larger "
           "than every earlier incarnation of the same id (its start time in ns since the "
@@ -51,13 +55,17 @@ TransitionChunk = build("TransitionChunk", "chunk", 2, MAX_CHUNK_STEPS * (FRAME_
     Field("seq", Int(), "chunk sequence number within the incarnation, 0, 1, 2, ..."),
     Field("policy_version", Int(), "weights version the actor used for these steps"),
     _steps(1, MAX_CHUNK_STEPS, "first", "steps in the chunk"),
-    Field("frames", Array("u1", ("n", FRAME_H, FRAME_W)), "the frame observed after each step's action"),
+    Field("codec", Str(choices=CODECS), "how `frames` is written: `raw`, its bytes as they "
+          "are, or `zstd`, one zstd frame of them (\"Frame codec\" below)",
+          computed=lambda m: FRAME_CODEC),
+    Field("frames", Encoded(Array("u1", ("n", FRAME_H, FRAME_W)), "codec", FRAME_CODEC),
+          "the frame observed after each step's action"),
     Field("first", Array("u1", ("n",), 0, 1), "1 marks the reset frame of a new episode"),
     Field("actions", Array("u1", ("n",), 0, MAX_ACTIONS - 1), "0 noop, 1 jump, 2 duck"),
     Field("rewards", Array("<f4", ("n",)), "+0.1 alive, -1 crash"),
     Field("terminals", Array("u1", ("n",), 0, 1), "1 if the game ended (crash) at this step"),
     Field("epsilons", Array("<f4", ("n",), 0.0, 1.0), "the epsilon that chose each action"),
-], {"__len__": lambda self: len(self.first)})
+], {"__len__": lambda self: len(self.first)}, older={2: {"codec": "raw"}})
 
 Episode = build("Episode", "episode", 2, SMALL_BYTES,
         "One finished episode of one actor.", [
@@ -121,8 +129,8 @@ Batch = build("Batch", "batch", 1, MAX_BATCH * ((STACK + MAX_N_STEP) * FRAME_BYT
           "than the replay's minimum; `rate_limited`: the learner is ahead of the "
           "samples-per-insert ratio, ask again", "ok"),
     Field("n", Int(0, MAX_BATCH), "transitions (0 when `status` is not `ok`)",
-          size_of=lambda m: len(m.actions)),
-    Field("n_step", Int(1, MAX_N_STEP), "as requested", size_of=lambda m: m.rewards.shape[1]),
+          computed=lambda m: len(m.actions)),
+    Field("n_step", Int(1, MAX_N_STEP), "as requested", computed=lambda m: m.rewards.shape[1]),
 ], {"__len__": lambda self: len(self.actions),
      "n_step": property(lambda self: self.rewards.shape[1])})
 
@@ -268,8 +276,10 @@ def decode(payload, kind):
     if d.get("t") != kind.TYPE:
         raise WireError("wrong_type", repr(d.get("t"))[:40])
     v = d.get("v")
-    if not isinstance(v, int) or isinstance(v, bool) or v != kind.VERSION:
+    if not isinstance(v, int) or isinstance(v, bool) or (v != kind.VERSION and v not in kind.OLDER):
         raise WireError("wrong_version", repr(v)[:40])
+    if v != kind.VERSION:
+        d.update(kind.OLDER[v])
     msg = from_wire(kind, d)
     if kind is Weights and msg.compute_checksum() != msg.checksum:
         raise WireError("bad_checksum", f"weights v{msg.version}")

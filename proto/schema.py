@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+import zstandard
 
 I63 = 2**63 - 1
 REQUIRED = object()
@@ -143,11 +145,14 @@ class Array:
     hi: float | str | None = None
     allow: tuple = ()
 
+    def nbytes(self, sizes) -> int:
+        return int(np.prod([_dim(s, sizes) for s in self.shape])) * np.dtype(self.dtype).itemsize
+
     def load(self, raw, name, sizes):
         if not isinstance(raw, bytes):
             raise WireError("bad_field_type", name)
         dt, shape = np.dtype(self.dtype), tuple(_dim(s, sizes) for s in self.shape)
-        if len(raw) != int(np.prod(shape)) * dt.itemsize:
+        if len(raw) != self.nbytes(sizes):
             raise WireError("bad_shape", f"{name}: {len(raw)} bytes for {shape} x {self.dtype}")
         a = np.frombuffer(raw, dtype=dt).reshape(shape)
         if a.size and (self.lo is not None or self.hi is not None or dt.kind == "f"):
@@ -173,6 +178,60 @@ class Array:
         if self.allow:
             rule += " or " + ", ".join(map(str, self.allow))
         return f"bin `{name}` ({dims})", rule
+
+
+CODECS = ("raw", "zstd")
+_contexts = threading.local()  # zstd's contexts, one per thread: they are not thread-safe
+
+
+def _zstd(level: int) -> tuple[zstandard.ZstdCompressor, zstandard.ZstdDecompressor]:
+    pair = getattr(_contexts, "pair", None)
+    if pair is None:
+        pair = _contexts.pair = (zstandard.ZstdCompressor(level=level, write_checksum=True),
+                                 zstandard.ZstdDecompressor())
+    return pair
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """An ``array`` in the codec that the field ``codec`` (declared before it) names:
+    ``raw``, its bytes as Array's; ``zstd``, one zstd frame (RFC 8878) whose header declares
+    the array's size in bytes as its content size. That size is checked before anything is
+    decompressed: a small payload that would inflate past it (a bomb) allocates nothing.
+    This side writes ``writes``, zstd at ``level`` with a content checksum."""
+
+    array: Array
+    codec: str
+    writes: str
+    level: int = 1
+
+    def load(self, raw, name, sizes):
+        if sizes[self.codec] == "raw":
+            return self.array.load(raw, name, sizes)
+        if not isinstance(raw, bytes):
+            raise WireError("bad_field_type", name)
+        size = self.array.nbytes(sizes)
+        try:
+            declared = zstandard.frame_content_size(raw)
+        except zstandard.ZstdError:
+            raise WireError("bad_field_value", f"{name}: no zstd frame header") from None
+        if declared == -1:
+            raise WireError("bad_field_value", f"{name}: the zstd frame declares no content size")
+        if declared != size:
+            raise WireError("bad_shape", f"{name}: a zstd frame of {declared} bytes for {size}")
+        try:
+            data = _zstd(self.level)[1].decompress(raw, max_output_size=size, allow_extra_data=False)
+        except zstandard.ZstdError as exc:
+            raise WireError("bad_field_value", f"{name}: {exc}") from None
+        return self.array.load(data, name, sizes)
+
+    def dump(self, value):
+        raw = self.array.dump(value)
+        return raw if self.writes == "raw" else _zstd(self.level)[0].compress(raw)
+
+    def doc(self) -> tuple[str, str]:
+        wire, rule = self.array.doc()
+        return f"{wire} as `{self.codec}` writes it", rule
 
 
 def _check_key(key, name: str) -> None:
@@ -211,14 +270,15 @@ class Counts:
 @dataclass(frozen=True)
 class Field:
     """One wire field: its name, what it holds, its meaning (the README's words) and, where
-    the dataclass may omit it, a default. ``size_of``: a count the message does not store
-    (e.g. ``n``), computed from its value on encoding and checked first on decoding."""
+    the dataclass may omit it, a default. ``computed``: a value the message does not store
+    (a count such as ``n``, the codec its frames are written in), computed from the message
+    on encoding and checked first on decoding, so the other fields' kinds see it."""
 
     name: str
     kind: Any
     doc: str
     default: Any = None  # REQUIRED: the dataclass must be given it
-    size_of: Callable | None = None
+    computed: Callable | None = None
 
     def __post_init__(self) -> None:
         if self.default is None:
@@ -226,9 +286,11 @@ class Field:
 
 
 def build(class_name: str, type_name: str, version: int, max_bytes: int, doc: str,
-          fields: list[Field], methods: dict | None = None):
-    """The message class: a dataclass of the stored fields, with its wire declaration."""
-    stored = [f for f in fields if f.size_of is None]
+          fields: list[Field], methods: dict | None = None, older: dict | None = None):
+    """The message class: a dataclass of the stored fields, with its wire declaration.
+    ``older``: the earlier versions a receiver still accepts, each with the values that it
+    reads for the fields that version lacks."""
+    stored = [f for f in fields if f.computed is None]
     specs = []
     for f in stored:
         default = f.default
@@ -241,23 +303,24 @@ def build(class_name: str, type_name: str, version: int, max_bytes: int, doc: st
     cls = dataclasses.make_dataclass(class_name, specs, namespace=dict(methods or {}))
     cls.__doc__ = doc
     cls.TYPE, cls.VERSION, cls.MAX_BYTES, cls.FIELDS = type_name, version, max_bytes, tuple(fields)
+    cls.OLDER = dict(older or {})
     return cls
 
 
 def to_wire(msg) -> dict:
     out = {}
     for f in msg.FIELDS:
-        value = f.size_of(msg) if f.size_of is not None else getattr(msg, f.name)
+        value = f.computed(msg) if f.computed is not None else getattr(msg, f.name)
         out[f.name] = f.kind.dump(value)
     return out
 
 
 def from_wire(cls, d: dict):
     """Check every field of ``d`` against ``cls``'s declaration and build the message."""
-    sizes: dict[str, int] = {}
+    sizes: dict[str, Any] = {}
     for f in cls.FIELDS:
-        if f.size_of is not None:
+        if f.computed is not None:
             sizes[f.name] = f.kind.load(d.get(f.name), f.name, sizes)
     values = {f.name: f.kind.load(d.get(f.name), f.name, sizes)
-              for f in cls.FIELDS if f.size_of is None}
+              for f in cls.FIELDS if f.computed is None}
     return cls(**values)

@@ -1,6 +1,7 @@
 """Hostile payloads: what a broken or malicious peer might send to a decoder."""
 import msgpack
 import numpy as np
+import zstandard
 
 from proto import messages as m
 
@@ -57,3 +58,31 @@ def _example(kind):
 
 def sample_payload(kind) -> bytes:
     return m.encode(_example(kind))
+
+
+BOMB_BYTES = 64 << 20
+
+
+def hostile_frames() -> dict[str, tuple[bytes, str]]:
+    """Chunks of 3 steps whose frames are a hostile zstd frame, by what is wrong with it:
+    (payload, the reason a receiver counts it under)."""
+    fields = msgpack.unpackb(sample_payload(m.TransitionChunk))
+    size = 3 * m.FRAME_BYTES
+    bomb = zstandard.ZstdCompressor(level=1).compress(bytes(BOMB_BYTES))  # about 2 KB
+    # The same frame, its header's 4-byte content size (after magic, descriptor and window)
+    # changed to the chunk's size: it would inflate past what it declares.
+    liar = bomb[:6] + size.to_bytes(4, "little") + bomb[10:]
+    unsized = zstandard.ZstdCompressor(level=1, write_content_size=False).compress(bytes(BOMB_BYTES))
+    valid = zstandard.ZstdCompressor(level=1, write_checksum=True).compress(bytes(size))
+    flipped = bytearray(valid)
+    flipped[-6] ^= 0xFF  # in the last block, before the checksum
+    frames = {"bomb": (bomb, "bad_shape"), "lying_header": (liar, "bad_field_value"),
+              "no_content_size": (unsized, "bad_field_value"),
+              "truncated": (valid[:-5], "bad_field_value"),
+              "corrupt": (bytes(flipped), "bad_field_value"),
+              "trailing_data": (valid + b"\x00", "bad_field_value"),
+              "not_zstd": (bytes(size), "bad_field_value"),
+              "one_frame_short": (zstandard.ZstdCompressor().compress(bytes(size - m.FRAME_BYTES)),
+                                  "bad_shape")}
+    return {name: (msgpack.packb({**fields, "codec": "zstd", "frames": data}, use_bin_type=True), reason)
+            for name, (data, reason) in frames.items()}

@@ -1,40 +1,44 @@
-"""A real actor's chunks reach a replay on its host through the actor's shared memory."""
+"""A real actor's chunks reach a replay compressed, and the replay stores every one."""
 import signal
+
+import msgpack
+import pytest
 
 from conftest import dino, wait_for
 from proto.keys import Keys
-from proto.messages import TransitionChunk, decode
-from proto.transport import SHM_THRESHOLD, open_client
+from proto.messages import FRAME_BYTES, ReplayStats, decode
+from proto.transport import open_client
+
+pytestmark = pytest.mark.slow
 
 
-def test_chunks_cross_to_a_local_replay_through_the_actors_shared_memory(router_endpoint, tmp_path):
-    """A chunk of 32 steps (200 KB) is a reference to the actor's pool, forwarded by the
-    router; the actor's first large messages go over TCP while Zenoh makes the pool, and a
-    short chunk (an episode's end flushes one early) under the threshold always does."""
-    run, keys = "ashm", Keys("ashm")
+def test_a_real_actors_chunks_reach_the_replay_compressed(router_endpoint, tmp_path):
+    """Each chunk is version 3 with its frames as one zstd frame, all of them together at
+    most a twentieth of their raw bytes; the replay decodes and stores each (counted among
+    its streams' chunks) and rejects none."""
+    run, keys = "achunks", Keys("achunks")
     router = dino("router", "--listen", router_endpoint, "--auth", "off")
     replay = dino("replay", "--router", router_endpoint, "--run", run, "--runs-dir", str(tmp_path),
                   "--samples-per-insert", "0", "--snapshot-interval-s", "0")
-    actor = dino("actor", "--router", router_endpoint, "--run", run, "--id", "s-0")
-    through_shm: list[bool] = []  # each chunk over the threshold: a reference to the pool?
-
-    def on_chunk(sample) -> None:
-        if len(sample.payload) >= SHM_THRESHOLD:
-            through_shm.append(sample.payload.as_shm() is not None)
-        assert decode(sample.payload, TransitionChunk).actor == "s-0"
-
+    actor = dino("actor", "--router", router_endpoint, "--run", run, "--id", "c-0")
+    wires: list[dict] = []
+    stats: list[ReplayStats] = []
     try:
         with open_client(router_endpoint) as session:
-            session.declare_subscriber(keys.all_transitions, on_chunk)
-            def after_first_through_shm() -> list[bool]:
-                return through_shm[through_shm.index(True):] if True in through_shm else []
-
-            assert wait_for(lambda: len(after_first_through_shm()) >= 5, 90, 0.2), \
-                f"no chunk came through shared memory: {through_shm}"
-            assert all(after_first_through_shm()), f"chunks went back to TCP: {through_shm}"
+            session.declare_subscriber(keys.all_transitions,
+                                       lambda s: wires.append(msgpack.unpackb(s.payload.to_bytes())))
+            session.declare_subscriber(keys.replay_stats,
+                                       lambda s: stats.append(decode(s.payload, ReplayStats)))
+            assert wait_for(lambda: len(wires) >= 20, 90, 0.2), f"{len(wires)} chunks came"
+            assert wait_for(lambda: stats and stats[-1].streams.get("chunks", 0) >= 20, 30), \
+                stats[-1:] or "no replay stats"
     finally:
         for proc in (actor, replay, router):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
             proc.communicate(timeout=30)
     assert actor.returncode == 0
+    assert {(w["v"], w["codec"]) for w in wires} == {(3, "zstd")}
+    raw = sum(w["n"] * FRAME_BYTES for w in wires)
+    assert sum(len(w["frames"]) for w in wires) <= raw / 20
+    assert stats[-1].rejected == {} and stats[-1].inserted > 0

@@ -5,7 +5,7 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hostile import hostile_payloads, sample_payload
+from hostile import BOMB_BYTES, hostile_frames, hostile_payloads, sample_payload
 from proto import messages as m
 
 ids = st.text(st.characters(codec="ascii", categories=["L", "N"]), min_size=1, max_size=64)
@@ -15,12 +15,24 @@ nonneg = st.floats(0, 1e6, width=32)
 unit = st.floats(0, 1, width=32)
 
 
+def _game_like(rng, n: int) -> np.ndarray:
+    """Mostly blank frames with a few shapes, which compress as the game's do."""
+    frames = np.zeros((n, 80, 80), np.uint8)
+    for f in frames:
+        for _ in range(int(rng.integers(0, 4))):
+            y, x = rng.integers(0, 76, 2)
+            f[y:y + int(rng.integers(1, 20)), x:x + int(rng.integers(1, 20))] = rng.integers(1, 256)
+    return frames
+
+
 @st.composite
 def chunks(draw):
     n = draw(st.integers(1, 8))
     rng = np.random.default_rng(draw(u32))
+    frames = (_game_like(rng, n) if draw(st.booleans())
+              else rng.integers(0, 256, (n, 80, 80), dtype=np.uint8))
     return m.TransitionChunk(
-        draw(ids), draw(u32), draw(u32), draw(u32), rng.integers(0, 256, (n, 80, 80), dtype=np.uint8),
+        draw(ids), draw(u32), draw(u32), draw(u32), frames,
         rng.integers(0, 2, n).astype(np.uint8), rng.integers(0, 3, n).astype(np.uint8),
         rng.normal(size=n).astype(np.float32), rng.integers(0, 2, n).astype(np.uint8),
         rng.random(n).astype(np.float32))
@@ -142,6 +154,85 @@ def test_each_value_is_checked_against_its_domain(change, reason):
     assert _reason(_chunk_fields(**change)) == reason
 
 
+def test_frames_cross_as_one_zstd_frame_and_the_raw_forms_are_still_accepted():
+    """v3 writes zstd; a v3 chunk in `raw`, and a v2 chunk (raw, without `codec`), decode to
+    the same message."""
+    import msgpack
+    import zstandard
+
+    chunk = m.decode(sample_payload(m.TransitionChunk), m.TransitionChunk)
+    wire = msgpack.unpackb(m.encode(chunk))
+    assert (wire["v"], wire["codec"]) == (3, "zstd")
+    assert zstandard.ZstdDecompressor().decompress(wire["frames"]) == chunk.frames.tobytes()
+    raw = chunk.frames.tobytes()
+    for change in ({"codec": "raw", "frames": raw}, {"v": 2, "frames": raw},
+                   {"v": 2, "codec": "zstd", "frames": raw}):  # v2 knows no codec: raw
+        back = m.decode(_chunk_fields(**change), m.TransitionChunk)
+        assert all(_same(getattr(chunk, f), getattr(back, f)) for f in chunk.__dataclass_fields__)
+    wire.pop("codec")
+    assert _reason(msgpack.packb(wire)) == "bad_field_type"
+    assert _reason(_chunk_fields(codec="lz4")) == "bad_field_value"
+    assert _reason(_chunk_fields(v=1)) == "wrong_version"
+    assert _reason(_chunk_fields(v=2, frames=raw[:-1])) == "bad_shape"
+
+
+@pytest.mark.parametrize("name", list(hostile_frames()))
+def test_a_hostile_zstd_frame_is_refused_before_it_allocates(name):
+    """A bomb (64 MiB of zeros in 2 KB), a header that lies about the size, a frame without
+    its size, cut, corrupt or followed by more: each refused with its reason, having
+    allocated no more than the chunk's n x 6,400 bytes."""
+    import tracemalloc
+
+    import msgpack
+    import zstandard
+
+    def peak(fn) -> int:
+        tracemalloc.start()
+        try:
+            fn()
+            return tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    payload, reason = hostile_frames()[name]
+    if name == "bomb":  # what decompressing it would take: tracemalloc sees zstd's output
+        frames = msgpack.unpackb(payload)["frames"]
+        assert peak(lambda: zstandard.ZstdDecompressor().decompress(frames)) >= BOMB_BYTES
+    got: list[str] = []
+    assert peak(lambda: got.append(_reason(payload))) < 3 * m.FRAME_BYTES + 64 * 1024
+    assert got == [reason]
+
+
+def test_a_hostile_zstd_frame_is_counted_under_its_reason():
+    from proto.rejections import Rejections, defended
+
+    class Sample:
+        def __init__(self, payload):
+            self.key_expr, self.payload = "dino/r/transitions/a0", zenoh.ZBytes(payload)
+
+    got, rejections = [], Rejections("test")
+    callback = defended(m.TransitionChunk, lambda msg, where: got.append(msg), rejections)
+    cases = hostile_frames().values()
+    for payload, _ in cases:
+        callback(Sample(payload))
+    expected = {}
+    for _, reason in cases:
+        expected[reason] = expected.get(reason, 0) + 1
+    assert not got and rejections.snapshot() == expected
+
+
+def test_real_game_frames_cross_in_a_twentieth_of_their_raw_size():
+    """The recorded frames (tests/fixtures/), as an actor's chunks of 32 steps: every chunk
+    round-trips, and the whole payloads come to at most 320 B per transition."""
+    from bench import game_frames
+
+    chunks = game_frames.chunks(game_frames.load(), 32)
+    payloads = [m.encode(c) for c in chunks]
+    for c, p in zip(chunks, payloads):
+        np.testing.assert_array_equal(m.decode(p, m.TransitionChunk).frames, c.frames)
+    assert sum(map(len, payloads)) / sum(map(len, chunks)) <= m.FRAME_BYTES / 20
+
+
 def test_arrays_cross_as_raw_little_endian_bytes_in_c_order():
     """What proto/README.md declares, whatever the array's layout in memory: a transposed
     frame stack and a strided slice of floats go out as their C-order bytes."""
@@ -152,8 +243,10 @@ def test_arrays_cross_as_raw_little_endian_bytes_in_c_order():
     rewards = rng.normal(size=6).astype(">f4")[::2]
     chunk = m.TransitionChunk("a0", 1, 0, 0, frames, np.zeros(3, np.uint8), np.zeros(3, np.uint8),
                               rewards, np.zeros(3, np.uint8), np.zeros(3, np.float32))
+    import zstandard
+
     wire = msgpack.unpackb(m.encode(chunk))
-    assert wire["frames"] == np.ascontiguousarray(frames).tobytes()
+    assert zstandard.ZstdDecompressor().decompress(wire["frames"]) == np.ascontiguousarray(frames).tobytes()
     assert wire["rewards"] == rewards.astype("<f4").tobytes()
     back = m.decode(m.encode(chunk), m.TransitionChunk)
     np.testing.assert_array_equal(back.frames, frames)

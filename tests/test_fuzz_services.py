@@ -11,6 +11,7 @@ from collections import Counter
 import msgpack
 import pytest
 import zenoh
+import zstandard
 
 from conftest import dino, wait_for
 from proto.keys import Keys
@@ -31,8 +32,9 @@ def _valid() -> dict[str, dict]:
     n = 2
     tensor = _bin("f", [0.0] * 6)
     return {
-        "chunk": {"t": "chunk", "v": 2, "actor": ME, "incarnation": 1, "seq": 0,
-                  "policy_version": 1, "n": n, "frames": bytes(n * 6400), "first": bytes([1, 0]),
+        "chunk": {"t": "chunk", "v": 3, "actor": ME, "incarnation": 1, "seq": 0,
+                  "policy_version": 1, "n": n, "codec": "zstd",
+                  "frames": zstandard.ZstdCompressor().compress(bytes(n * 6400)), "first": bytes([1, 0]),
                   "actions": bytes([0, 1]), "rewards": _bin("f", [0, 0.1]),
                   "terminals": bytes([0, 0]), "epsilons": _bin("f", [0.1, 0.1])},
         "priorities": {"t": "priorities", "v": 1, "n": n, "ids": _bin("q", [10**12, 10**12 + 1]),
@@ -60,7 +62,7 @@ OUT_OF_DOMAIN = {"chunk": ("actions", bytes([0, 7])), "priorities": ("priorities
                  "episode": ("score", -1), "actor_status": ("epsilon", 2.0),
                  "replay_stats": ("size", -1), "weights": ("version", -1),
                  "progress": ("epsilon", -1.0)}
-ARRAY = {"chunk": "frames", "priorities": "ids"}
+ARRAY = {"chunk": "first", "priorities": "ids"}
 LIMIT = {"chunk": 1024 * 6416 + 4096, "priorities": 512 * 12 + 1024, "replay_stats": 256 * 1024,
          "weights": 32 * 2**20}  # the others: 1 KB
 
@@ -83,6 +85,11 @@ def hostile(kind: str, count: int):
         cases.append((msgpack.packb({**valid, ARRAY[kind]: valid[ARRAY[kind]][:-1]}), "bad_shape"))
     if "actor" in valid and kind != "credit_request":
         cases.append((msgpack.packb({**valid, "actor": "someone-else"}), "wrong_actor"))
+    if kind == "chunk":  # frames that would inflate past n x 6,400 bytes, cut, or raw and short
+        bomb = zstandard.ZstdCompressor().compress(bytes(64 << 20))
+        cases += [(msgpack.packb({**valid, "frames": bomb}), "bad_shape"),
+                  (msgpack.packb({**valid, "frames": valid["frames"][:-1]}), "bad_field_value"),
+                  (msgpack.packb({**valid, "v": 2, "frames": bytes(6400)}), "bad_shape")]
     if kind == "weights":
         cases.append((msgpack.packb({**valid, "checksum": valid["checksum"] ^ 1}), "bad_checksum"))
         cases.append((msgpack.packb(valid), "wrong_arch"))  # "tiny" is no network of the actor's
