@@ -1,4 +1,5 @@
-"""SIGSTOP of one process for 30 s holds up no other by more than 2 s."""
+"""SIGSTOP of one process for 30 s: an actor holds up no other; the replay holds the actors
+and the learner, who carry on once it goes on."""
 import json
 import signal
 import time
@@ -12,6 +13,8 @@ from proto.messages import ActorStatus, decode
 from proto.transport import open_client
 
 pytestmark = pytest.mark.slow
+
+HELD_AFTER_S = 8  # the stopped replay holds everyone within this
 
 
 def _service(up, name: str) -> psutil.Process:
@@ -41,6 +44,8 @@ def test_a_stopped_actor_holds_up_no_one(tmp_path, router_endpoint):
             time.sleep(30)
             stopped.send_signal(signal.SIGCONT)
             time.sleep(3)
+        stalled = [t for t, _ in progress["actor-0"] if t0 + 1.5 < t < t0 + 30]
+        assert progress["actor-0"] and not stalled, f"actor-0 went on during its stop: {stalled}"
         # Actor 1's status arrived every second throughout, its steps growing: its longest
         # silence or standstill is what the stopped actor cost it.
         beats = [(t, s) for t, s in progress["actor-1"] if t0 - 2 < t < t0 + 32]
@@ -68,10 +73,24 @@ def test_a_stopped_replay_holds_everyone_then_they_carry_on(tmp_path, router_end
         assert wait_for(lambda: any(r["updates"] > 100 for r in rows()), 150, 1)
         replay = _service(up, "cli replay")
         replay.send_signal(signal.SIGSTOP)
+        stopped = time.time()
         time.sleep(30)
         held = rows()[-1]
         replay.send_signal(signal.SIGCONT)
         resumed_at = time.monotonic()
+        # Once the chunk in hand and the batches prefetched are used up (a few seconds),
+        # the actor waits on its insert credit and the learner's loop waits for batches:
+        # no step, no update.
+        during = [r for r in rows() if stopped + HELD_AFTER_S < r["time"] < stopped + 30]
+        assert len(during) >= 10, f"{len(during)} rows during the stop"
+        first, last = during[0], during[-1]
+        span = last["time"] - first["time"]
+        assert last["env_steps"] == first["env_steps"], "the actor stepped on"
+        assert last["updates"] == first["updates"], "the learner trained on"
+        assert last["actors_waited_s"] - first["actors_waited_s"] >= span - 2, \
+            f"the actor waited {last['actors_waited_s'] - first['actors_waited_s']} s of {span:.1f}"
+        waits = [r["batch_wait_fraction"] for r in during[1:]]
+        assert all(w > 0.9 for w in waits), f"the learner's loop did not wait: {waits}"
         assert wait_for(lambda: [r for r in rows() if r["updates"] > held["updates"] + 20
                                  and r["transitions"] > held["transitions"] + 200], 30, 0.5), \
             "training did not carry on after the replay came back"
