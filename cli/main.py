@@ -13,7 +13,7 @@ from .presets import PRESETS, preset_name
 from .services import SERVICES
 from .flags import add_settings, settings_from
 
-BENCHES = ("env", "learner", "optimizer", "pipeline", "replay")
+BENCHES = ("codec", "env", "learner", "optimizer", "pipeline", "replay")
 
 COMMANDS = {
     "up": "run router, replay, learner and N actors on this machine",
