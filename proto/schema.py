@@ -185,11 +185,11 @@ _contexts = threading.local()  # zstd's contexts, one per thread: they are not t
 
 
 def _zstd(level: int) -> tuple[zstandard.ZstdCompressor, zstandard.ZstdDecompressor]:
-    pair = getattr(_contexts, "pair", None)
-    if pair is None:
-        pair = _contexts.pair = (zstandard.ZstdCompressor(level=level, write_checksum=True),
-                                 zstandard.ZstdDecompressor())
-    return pair
+    pairs = _contexts.__dict__  # this thread's, by level
+    if level not in pairs:
+        pairs[level] = (zstandard.ZstdCompressor(level=level, write_checksum=True),
+                        zstandard.ZstdDecompressor())
+    return pairs[level]
 
 
 @dataclass(frozen=True)
