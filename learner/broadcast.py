@@ -1,32 +1,57 @@
 """The learner's weights on the wire: each new version broadcast, the latest answered."""
 from __future__ import annotations
 
+import logging
+import time
 from pathlib import Path
 
 import zenoh
 
 from proto.keys import Keys
-from proto.messages import encode
+from proto.messages import encode, not_finite
 from proto.network import QNetwork, to_weights
 from proto.transport import MSGPACK, newest_publisher
 
 from . import checkpoint
 
+log = logging.getLogger("learner")
+
+NOT_FINITE_LOG_EVERY_S = 10.0
+
 
 class WeightsBroadcaster:
-    """Publishes each new version and answers requests for the latest one."""
+    """Publishes each new version and answers requests for the latest one.
+
+    Weights with a NaN or an infinity (a diverged network) are never published, since
+    every actor would refuse them: they are counted in ``not_finite`` and logged (at most
+    once per ``NOT_FINITE_LOG_EVERY_S``), and the version stays the last one published.
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys, version: int, ckpt_dir: Path) -> None:
         self.version = version
+        self.not_finite = 0
         self._ckpt_dir = ckpt_dir
         self._latest: bytes | None = None
+        self._last_warning = -NOT_FINITE_LOG_EVERY_S
         self._pub = newest_publisher(session, keys.weights)
         self._queryable = session.declare_queryable(keys.weights_latest, self._answer)
 
     def publish(self, net: QNetwork) -> None:
-        self.version += 1
+        """Broadcast ``net`` as the next version, if its weights are finite."""
+        msg = to_weights(net, self.version + 1)
+        bad = not_finite(msg.tensors)
+        if bad:
+            self.not_finite += 1
+            now = time.monotonic()
+            if now - self._last_warning >= NOT_FINITE_LOG_EVERY_S:
+                self._last_warning = now
+                log.warning("learner: weights v%d are not finite (NaN or infinity in %s: the "
+                            "network diverged); not broadcast, actors keep v%d (%d such so far)",
+                            msg.version, ", ".join(bad), self.version, self.not_finite)
+            return
+        self.version = msg.version
         checkpoint.record_version(self._ckpt_dir, self.version)
-        payload = encode(to_weights(net, self.version))
+        payload = encode(msg)
         self._latest = payload
         self._pub.put(payload)
 

@@ -147,6 +147,7 @@ class Learner:
                 "loss": self.loss_sum / self.loss_n if self.loss_n else None,
                 "q_values": trainer.last_q_mean if trainer.updates else None,
                 "weights_version": self.weights.version,
+                "weights_not_finite": self.weights.not_finite,
                 "batch_wait_s": round(self.batch_wait_s, 3),
                 "waiting_for_data": self.prefetch.waiting_for_data,
                 "learner_rate_limited": self.prefetch.rate_limited,

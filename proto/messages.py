@@ -11,6 +11,7 @@ from __future__ import annotations
 import zlib
 
 import msgpack
+import numpy as np
 
 from .schema import (CODECS, Array, Bool, Counts, Encoded, Field, Float, Int, Str, WireError, build,
                      from_wire, to_wire)
@@ -183,8 +184,15 @@ def _tensors_checksum(tensors: dict) -> int:
     return crc
 
 
+def not_finite(tensors: dict) -> list[str]:
+    """The names of the tensors (a Weights message's) that hold a NaN or an infinity."""
+    return [name for name, (_, _, raw) in tensors.items()
+            if not np.isfinite(np.frombuffer(raw, "<f4")).all()]
+
+
 class _Tensors:
-    """A map of parameter name to [dtype, shape, raw bytes], dtype always ``<f4``."""
+    """A map of parameter name to [dtype, shape, raw bytes], dtype always ``<f4``, every
+    value finite."""
 
     def load(self, raw, name, sizes):
         if not isinstance(raw, dict) or not raw:
@@ -204,13 +212,16 @@ class _Tensors:
             if count * 4 != len(data):
                 raise WireError("bad_shape", f"tensor {key}")
             tensors[key] = (dtype, tuple(shape), data)
+        bad = not_finite(tensors)
+        if bad:
+            raise WireError("bad_field_value", f"tensor {bad[0]}: not finite")
         return tensors
 
     def dump(self, value):
         return {k: [dt, list(shape), raw] for k, (dt, shape, raw) in value.items()}
 
     def doc(self) -> tuple[str, str]:
-        return "map str → [dtype str, shape list of int, bin]", "dtype `<f4`"
+        return "map str → [dtype str, shape list of int, bin]", "dtype `<f4`, finite"
 
 
 def _weights_post_init(self) -> None:

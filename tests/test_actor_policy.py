@@ -82,3 +82,29 @@ def test_its_initial_random_weights_are_of_the_architecture_asked_for():
     assert plain.arch == QNetwork(3).arch and dueling.arch == QNetwork(3, dueling=True).arch
     assert dueling.params.keys() == _params(QNetwork(3, dueling=True)).keys()
     assert dueling.act(np.zeros((4, 80, 80), np.uint8)) in (0, 1, 2)
+
+
+def _diverged(net, version: int, value: float) -> Weights:
+    """Weights of ``net`` with one value replaced by ``value``, their checksum right."""
+    msg = to_weights(net, version)
+    dtype, shape, raw = msg.tensors["head.bias"]
+    a = np.frombuffer(raw, "<f4").copy()
+    a[0] = value
+    msg.tensors["head.bias"] = (dtype, shape, a.tobytes())
+    msg.checksum = msg.compute_checksum()
+    return msg
+
+
+def test_refuses_weights_that_are_not_finite_and_keeps_its_own():
+    policy = EpsilonGreedy(2, 0.0, np.random.default_rng(0))
+    torch.manual_seed(4)
+    good = QNetwork(2)
+    policy.offer(to_weights(good, 1))
+    policy.refresh()
+    handle = defended(Weights, policy.offer, policy.rejections)
+    for version, value in ((2, float("nan")), (3, float("inf")), (4, float("-inf"))):
+        handle(_Sample(encode(_diverged(good, version, value))))
+    policy.refresh()
+    assert policy.version == 1
+    assert _same(policy.params, _params(good))
+    assert policy.rejections.snapshot() == {"bad_field_value": 3}
