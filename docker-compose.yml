@@ -144,6 +144,7 @@ services:
       - DINO_PRESET
       - DINO_MAX_STEPS
       - DINO_N_ACTIONS
+      - DINO_DUELING
       - DINO_FRAME_SKIP
       - DINO_CHUNK_STEPS
       - DINO_EPSILON

@@ -28,8 +28,8 @@ log = logging.getLogger("actor")
 class EpsilonGreedy:
     """Epsilon-greedy over the newest weights received; weights arrive on Zenoh threads.
 
-    It takes the weights of either architecture for its action count (plain or dueling),
-    so an actor follows whichever network the learner trains.
+    It takes only weights of its own architecture (its action count, plain or dueling):
+    any other is refused as ``wrong_arch`` and it keeps acting with what it had.
     """
 
     def __init__(self, n_actions: int, epsilon: float, rng: np.random.Generator,
@@ -39,7 +39,6 @@ class EpsilonGreedy:
         self.arch = architecture_id(n_actions, dueling)
         self.params = initial_parameters(n_actions, dueling, rng)
         self.greedy = GreedyQ(self.params)
-        self.archs = {architecture_id(n_actions, dueling) for dueling in (False, True)}
         self.version = 0
         self.epsilon = epsilon
         self.rng = rng
@@ -48,7 +47,7 @@ class EpsilonGreedy:
         self._lock = threading.Lock()
 
     def offer(self, msg: Weights, where: str = "") -> None:
-        if msg.arch not in self.archs:
+        if msg.arch != self.arch:
             self.rejections.add("wrong_arch", where)
             return
         with self._lock:
@@ -68,7 +67,7 @@ class EpsilonGreedy:
             except WeightsMismatch as exc:
                 self.rejections.add("wrong_arch", str(exc))
                 return
-            self.params, self.arch, self.version = params, msg.arch, msg.version
+            self.params, self.version = params, msg.version
             self.greedy = GreedyQ(params)
 
     def act(self, obs: np.ndarray) -> int:
@@ -91,7 +90,8 @@ def run(settings: ActorSettings, stop: threading.Event) -> None:
     actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
     keys = Keys(settings.run)
     seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)
-    policy = EpsilonGreedy(settings.n_actions, settings.epsilon, np.random.default_rng(seed))
+    policy = EpsilonGreedy(settings.n_actions, settings.epsilon, np.random.default_rng(seed),
+                           settings.dueling)
     env = ChromeDinoEnv(frame_skip=settings.frame_skip, n_actions=settings.n_actions,
                         max_steps=settings.max_steps or None, transport=settings.transport)
     try:
@@ -113,7 +113,8 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     token = session.liveliness().declare_token(keys.alive("actor", actor_id))
     _fetch_latest(session, keys, policy)
     policy.refresh()
-    log.info("actor %s up: run %s, weights v%d", actor_id, settings.run, policy.version)
+    log.info("actor %s up: run %s, %s weights v%d", actor_id, settings.run, policy.arch,
+             policy.version)
 
     chunks = ChunkStream(session, keys, actor_id, settings.chunk_steps, lambda: policy.version,
                          credit, stop)

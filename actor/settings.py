@@ -25,6 +25,8 @@ class ActorSettings:
     """Game frames per action."""
     n_actions: Literal[2, 3] = 3
     """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
+    dueling: bool = True
+    """The dueling network (as the learner's): weights of any other architecture are refused; must match the learner's."""
     chunk_steps: Annotated[int, Range(1, MAX_CHUNK_STEPS)] = 32
     """Steps per published chunk (an episode's end flushes the chunk early)."""
     epsilon: Annotated[float, FRACTION] = 0.1

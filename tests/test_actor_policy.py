@@ -1,5 +1,6 @@
 """An actor switches to each newer version and keeps its weights on anything else."""
 import numpy as np
+import pytest
 import torch
 import zenoh
 
@@ -64,7 +65,7 @@ def test_epsilon_greedy():
 
 
 def test_follows_a_dueling_network_and_acts_greedily_in_it():
-    policy = EpsilonGreedy(3, 0.0, np.random.default_rng(0))
+    policy = EpsilonGreedy(3, 0.0, np.random.default_rng(0), dueling=True)
     torch.manual_seed(2)
     dueling = QNetwork(3, dueling=True).eval()
     policy.offer(to_weights(dueling, 4))
@@ -108,3 +109,24 @@ def test_refuses_weights_that_are_not_finite_and_keeps_its_own():
     assert policy.version == 1
     assert _same(policy.params, _params(good))
     assert policy.rejections.snapshot() == {"bad_field_value": 3}
+
+
+@pytest.mark.parametrize("dueling", [True, False])
+def test_refuses_the_other_architecture_of_the_same_action_count(dueling):
+    """A dueling actor refuses the plain network's weights of its action count (and the
+    other way round), even at a newer version: it keeps its own and counts wrong_arch."""
+    policy = EpsilonGreedy(3, 0.0, np.random.default_rng(0), dueling=dueling)
+    torch.manual_seed(5)
+    own, other = QNetwork(3, dueling=dueling), QNetwork(3, dueling=not dueling)
+    assert other.arch != policy.arch and other.arch.endswith("-a3")
+    handle = defended(Weights, policy.offer, policy.rejections)
+    handle(_Sample(encode(to_weights(own, 1))))
+    policy.refresh()
+    handle(_Sample(encode(to_weights(other, 2))))
+    policy.refresh()
+    assert (policy.version, policy.arch) == (1, own.arch)
+    assert _same(policy.params, _params(own))
+    assert policy.rejections.snapshot() == {"wrong_arch": 1}
+    handle(_Sample(encode(to_weights(own, 3))))  # its own architecture again: taken
+    policy.refresh()
+    assert policy.version == 3

@@ -60,6 +60,10 @@ def test_presets_name_real_fields_and_flags_override_them():
         assert set(preset) <= fields
     _, paper = _up("--preset", "paper")
     assert paper["learner"].n_actions == 2 and paper["learner"].batch_size == 16
+    # The architecture is one flag of both: actors refuse another network's weights.
+    assert paper["learner"].dueling is paper["actor-0"].dueling is False
+    _, plain = _up("--dueling", "false")
+    assert plain["learner"].dueling is plain["actor-0"].dueling is False
     _, mixed = _up("--preset", "paper", "--batch-size", "64")
     assert mixed["learner"].batch_size == 64 and mixed["learner"].lr == PRESETS["paper"]["lr"]
 
