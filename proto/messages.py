@@ -202,8 +202,10 @@ class _Tensors:
             if not isinstance(key, str) or not isinstance(spec, list) or len(spec) != 3:
                 raise WireError("bad_field_type", name)
             dtype, shape, data = spec
-            if dtype != "<f4" or not isinstance(shape, list) or not isinstance(data, bytes):
+            if not isinstance(dtype, str) or not isinstance(shape, list) or not isinstance(data, bytes):
                 raise WireError("bad_field_type", f"tensor {key}")
+            if dtype != "<f4":  # a value of the field, as its table gives it
+                raise WireError("bad_field_value", f"tensor {key}: dtype {dtype[:16]!r}")
             if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape):
                 raise WireError("bad_shape", f"tensor {key}")
             count = 1

@@ -286,3 +286,34 @@ def test_the_readme_tables_are_the_declarations():
     text = doc.README.read_text()
     assert doc.update(text) == text, "proto/README.md is stale: run python -m proto.doc"
     assert set(doc.block_names(text)) == set(m.MESSAGE_TYPES)
+
+
+def _weights_with(name: str, spec: list) -> bytes:
+    """A Weights payload whose tensor ``name`` is ``spec``, its checksum right."""
+    import msgpack
+    import zlib
+
+    d = msgpack.unpackb(sample_payload(m.Weights))
+    d["tensors"][name] = spec
+    crc = 0
+    for key in sorted(d["tensors"]):
+        data = d["tensors"][key][2]
+        crc = zlib.crc32(data if isinstance(data, bytes) else b"", crc)
+    d["checksum"] = crc
+    return msgpack.packb(d, use_bin_type=True)
+
+
+@pytest.mark.parametrize("spec, reason", [
+    (["<f8", [2], np.zeros(2, "<f8").tobytes()], "bad_field_value"),  # dtype is a value: <f4
+    (["<f4", [3], np.zeros(2, "<f8").tobytes()], "bad_shape"),
+    ([4, [2], np.zeros(2, "<f4").tobytes()], "bad_field_type"),  # not a str
+    (["<f4", [2], np.array([0, np.nan], "<f4").tobytes()], "bad_field_value"),
+    (["<f4", [2], np.array([np.inf, 0], "<f4").tobytes()], "bad_field_value"),
+    (["<f4", [2], np.zeros(2, "<f4").tobytes()], None),
+])
+def test_each_tensor_is_checked_against_its_dtype_shape_and_values(spec, reason):
+    payload = _weights_with("extra.weight", spec)
+    if reason is None:
+        assert m.decode(payload, m.Weights).tensors["extra.weight"][1] == (2,)
+    else:
+        assert _reason(payload, m.Weights) == reason
