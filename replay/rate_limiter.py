@@ -54,3 +54,31 @@ class SampleToInsertRatio:
             return True
         diff = self._diff(inserted, sampled)
         return diff + n * self.samples_per_insert <= self._max_diff or diff <= self._min_diff
+
+
+class FirstInLine:
+    """The actor whose credit request was refused first and still waits: no other actor's
+    request is granted before its own fits, so that small chunks cannot pass a large one
+    for ever. It loses its place once it has not asked again for ``stale_s`` seconds (its
+    actor gone), so that a departed actor holds no one."""
+
+    def __init__(self, stale_s: float = 3.0) -> None:
+        self.stale_s = stale_s
+        self.actor: str | None = None
+        self._asked = 0.0
+
+    def ahead_of(self, actor: str, now: float) -> bool:
+        """Whether another actor's request waits ahead of ``actor``'s."""
+        if self.actor is not None and now - self._asked > self.stale_s:
+            self.actor = None
+        return self.actor not in (None, actor)
+
+    def answered(self, actor: str, granted: bool, now: float) -> None:
+        """Record the limiter's answer to ``actor``'s request: refused, it waits first in
+        line if no one does; the one first in line leaves it once granted."""
+        if self.actor is None and not granted:
+            self.actor = actor
+        if self.actor == actor:
+            self._asked = now
+            if granted:
+                self.actor = None

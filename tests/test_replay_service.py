@@ -239,3 +239,53 @@ def test_resume_without_snapshot_is_one_clear_line(tmp_path, router_endpoint):
     assert proc.returncode == 1
     lines = out.strip().splitlines()
     assert len(lines) == 1 and "no replay snapshot" in lines[0] and "--resume" in lines[0]
+
+
+def _first_in_line(replay: Replay, actor: str, steps: int) -> None:
+    """Actor ``small``'s chunks of 10 fill the replay until the rate limiter refuses one; the
+    learner makes room for one more of them; then ``actor``'s request of ``steps`` is
+    refused: it is first in line."""
+    from bench.common import random_chunks
+    for chunk in random_chunks("small", 100, steps=10):
+        if not replay.credit(CreditRequest("small", 10)).granted:
+            break
+        replay.insert(chunk)
+    while not replay.credit(CreditRequest("small", 10)).granted:
+        assert replay.sample(SampleRequest(16)).status == "ok"
+    assert not replay.credit(CreditRequest(actor, steps)).granted
+    assert replay.first_in_line.actor == actor
+
+
+def test_credit_is_first_come_first_served_across_actors():
+    """A large request refused first is granted before any later one of another actor, even
+    small ones that would fit; its actor gone, it holds no one."""
+    replay = Replay(ReplaySettings(capacity=5000, min_size=50, samples_per_insert=1,
+                                   rate_tolerance=200, snapshot_interval_s=0))
+    _first_in_line(replay, "big", 300)
+    order = []
+    while len(order) < 2:
+        for actor, steps in (("small", 10), ("big", 300), ("small", 10)):
+            if replay.credit(CreditRequest(actor, steps)).granted:
+                order.append(actor)
+                if actor == "big":
+                    break  # the others may go from the next round on
+        assert replay.sample(SampleRequest(16)).status == "ok"
+    assert order[:2] == ["big", "small"], "no later request went before the first in line"
+
+    # The first in line's actor stops asking: after stale_s the others go on without it.
+    replay.first_in_line.stale_s = 0.05
+    _first_in_line(replay, "gone", 300)
+    assert not replay.credit(CreditRequest("small", 10)).granted, "it fits, but waits"
+    time.sleep(0.1)
+    assert replay.credit(CreditRequest("small", 10)).granted, "a departed actor holds no one"
+    assert replay.first_in_line.actor is None
+
+
+def test_a_request_wider_than_the_window_holds_no_one_once_the_learner_waits():
+    replay = Replay(ReplaySettings(capacity=5000, min_size=50, samples_per_insert=1,
+                                   rate_tolerance=20, snapshot_interval_s=0))
+    _first_in_line(replay, "big", 1000)  # it never fits
+    while replay.sample(SampleRequest(16)).status == "ok":
+        assert not replay.credit(CreditRequest("small", 10)).granted
+    assert replay.credit(CreditRequest("small", 10)).granted, "the learner waits: others go"
+    assert replay.first_in_line.actor == "big"
