@@ -56,29 +56,34 @@ class SampleToInsertRatio:
         return diff + n * self.samples_per_insert <= self._max_diff or diff <= self._min_diff
 
 
-class FirstInLine:
-    """The actor whose credit request was refused first and still waits: no other actor's
-    request is granted before its own fits, so that small chunks cannot pass a large one
-    for ever. It loses its place once it has not asked again for ``stale_s`` seconds (its
-    actor gone), so that a departed actor holds no one."""
+class CreditLine:
+    """The actors whose credit request was refused and that still wait, in the order of
+    their first refusal: an actor's request goes to the rate limiter only once no one waits
+    ahead of it, so that small chunks cannot pass a large one for ever, nor an actor that
+    asks again at once pass the others. An actor that has not asked again for ``stale_s``
+    seconds (gone) loses its place, so that it holds no one."""
 
     def __init__(self, stale_s: float = 3.0) -> None:
         self.stale_s = stale_s
-        self.actor: str | None = None
-        self._asked = 0.0
+        self._asked: dict[str, float] = {}  # waiting actor: when it last asked; in line order
+
+    @property
+    def first(self) -> str | None:
+        return next(iter(self._asked), None)
 
     def ahead_of(self, actor: str, now: float) -> bool:
-        """Whether another actor's request waits ahead of ``actor``'s."""
-        if self.actor is not None and now - self._asked > self.stale_s:
-            self.actor = None
-        return self.actor not in (None, actor)
+        """Whether another actor waits ahead of ``actor``; then ``actor`` waits in line too."""
+        for name in [n for n, asked in self._asked.items() if now - asked > self.stale_s]:
+            del self._asked[name]
+        ahead = self.first not in (None, actor)
+        if ahead:
+            self._asked[actor] = now  # a new one goes last; one in line keeps its place
+        return ahead
 
     def answered(self, actor: str, granted: bool, now: float) -> None:
-        """Record the limiter's answer to ``actor``'s request: refused, it waits first in
-        line if no one does; the one first in line leaves it once granted."""
-        if self.actor is None and not granted:
-            self.actor = actor
-        if self.actor == actor:
-            self._asked = now
-            if granted:
-                self.actor = None
+        """Record the rate limiter's answer to ``actor``: granted, it leaves the line;
+        refused, it waits (last, if it was not in line)."""
+        if granted:
+            self._asked.pop(actor, None)
+        else:
+            self._asked[actor] = now

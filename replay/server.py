@@ -12,7 +12,7 @@ from proto.messages import (Batch, Credit, CreditRequest, PriorityUpdate, Replay
                             SampleRequest, TransitionChunk)
 from proto.rejections import Rejections
 
-from .rate_limiter import FirstInLine, SampleToInsertRatio
+from .rate_limiter import CreditLine, SampleToInsertRatio
 from .settings import ReplaySettings
 from .streams import Streams
 from .table import Table
@@ -39,7 +39,7 @@ class Replay:
         self.incarnation = time.time_ns()
         self.inserted_at_start = self.sampled_at_start = 0
         self.priorities_updated = 0
-        self.first_in_line = FirstInLine()
+        self.credit_line = CreditLine()
         self._sampling_held = False  # the learner's last request was told to wait
         self._lock = threading.Lock()
 
@@ -59,16 +59,17 @@ class Replay:
             return batch
 
     def credit(self, request: CreditRequest) -> Credit:
-        """The rate limiter's answer, first come first served: while one actor's refused
-        request waits, no other actor's is granted, unless the learner waits too (a request
-        wider than the limiter's window would then hold everyone for good)."""
+        """The rate limiter's answer, first come first served (``CreditLine``): no actor's
+        request is granted while another's, refused earlier, still waits, unless the learner
+        waits too (a request wider than the limiter's window would then hold everyone for
+        good)."""
         now = time.monotonic()
         with self._lock:
-            if self.first_in_line.ahead_of(request.actor, now) and not self._sampling_held:
+            if self.credit_line.ahead_of(request.actor, now) and not self._sampling_held:
                 self.table.waits["insert"] += 1
                 return Credit(False)
             granted = self.table.can_insert(request.steps)
-            self.first_in_line.answered(request.actor, granted, now)
+            self.credit_line.answered(request.actor, granted, now)
             return Credit(granted)
 
     def update_priorities(self, msg: PriorityUpdate, _where: str = "") -> None:

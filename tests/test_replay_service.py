@@ -253,7 +253,7 @@ def _first_in_line(replay: Replay, actor: str, steps: int) -> None:
     while not replay.credit(CreditRequest("small", 10)).granted:
         assert replay.sample(SampleRequest(16)).status == "ok"
     assert not replay.credit(CreditRequest(actor, steps)).granted
-    assert replay.first_in_line.actor == actor
+    assert replay.credit_line.first == actor
 
 
 def test_credit_is_first_come_first_served_across_actors():
@@ -273,12 +273,32 @@ def test_credit_is_first_come_first_served_across_actors():
     assert order[:2] == ["big", "small"], "no later request went before the first in line"
 
     # The first in line's actor stops asking: after stale_s the others go on without it.
-    replay.first_in_line.stale_s = 0.05
+    replay.credit_line.stale_s = 0.05
     _first_in_line(replay, "gone", 300)
     assert not replay.credit(CreditRequest("small", 10)).granted, "it fits, but waits"
     time.sleep(0.1)
     assert replay.credit(CreditRequest("small", 10)).granted, "a departed actor holds no one"
-    assert replay.first_in_line.actor is None
+    assert replay.credit_line.first is None
+
+
+def test_an_actor_that_asks_again_at_once_goes_after_those_waiting():
+    """Granted, an actor asks ahead for its next chunk at once: refused, it waits behind the
+    actors already waiting, even once its request fits first."""
+    replay = Replay(ReplaySettings(capacity=5000, min_size=50, samples_per_insert=1,
+                                   rate_tolerance=200, snapshot_interval_s=0))
+    _first_in_line(replay, "a", 300)
+    assert not replay.credit(CreditRequest("b", 300)).granted  # second in line
+    while not replay.credit(CreditRequest("a", 300)).granted:
+        assert not replay.credit(CreditRequest("b", 300)).granted
+        assert replay.sample(SampleRequest(16)).status == "ok"
+    assert replay.credit_line.first == "b"
+    order = []
+    while len(order) < 2:
+        for actor in ("a", "b"):
+            if replay.credit(CreditRequest(actor, 300)).granted:
+                order.append(actor)
+        assert replay.sample(SampleRequest(16)).status == "ok"
+    assert order[:2] == ["b", "a"]
 
 
 def test_a_request_wider_than_the_window_holds_no_one_once_the_learner_waits():
@@ -288,4 +308,4 @@ def test_a_request_wider_than_the_window_holds_no_one_once_the_learner_waits():
     while replay.sample(SampleRequest(16)).status == "ok":
         assert not replay.credit(CreditRequest("small", 10)).granted
     assert replay.credit(CreditRequest("small", 10)).granted, "the learner waits: others go"
-    assert replay.first_in_line.actor == "big"
+    assert replay.credit_line.first == "big"
