@@ -48,7 +48,8 @@ class EpsilonGreedy:
 
     def offer(self, msg: Weights, where: str = "") -> None:
         if msg.arch != self.arch:
-            self.rejections.add("wrong_arch", where)
+            self.rejections.add("wrong_arch", f"{where}: weights of {msg.arch}, this actor runs "
+                                f"{self.arch} (--n-actions and --dueling must be the learner's)")
             return
         with self._lock:
             if msg.version > max(self.version, self._pending.version if self._pending else 0):
@@ -80,7 +81,7 @@ def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> 
     for reply in session.get(keys.weights_latest, timeout=3.0):
         if reply.ok is not None:
             try:
-                policy.offer(decode(reply.ok.payload, Weights))
+                policy.offer(decode(reply.ok.payload, Weights), keys.weights_latest)
             except WireError as exc:
                 policy.rejections.add(exc.reason, keys.weights_latest)
 
