@@ -25,7 +25,7 @@ RUN apt-get update \
 FROM runtime AS requirements
 WORKDIR /src
 COPY pyproject.toml docker/requirements.py ./
-RUN python3 requirements.py eclipse-zenoh msgpack numpy > router.txt \
+RUN python3 requirements.py eclipse-zenoh msgpack numpy zstandard > router.txt \
     && python3 requirements.py --cpu-torch > torch.txt \
     && python3 requirements.py > all.txt
 

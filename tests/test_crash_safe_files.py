@@ -33,7 +33,7 @@ for c in random_chunks("w", 200, steps=32):
 print("ready", flush=True)
 for i in itertools.count():
     checkpoint.save(out / "checkpoints", trainer, i + 1, {"episodes": i})
-    table.save(out / "replay.npz", {"inserted": i})
+    table.save(out / "replay.npz", {"round": i})
 """
 
 
@@ -51,5 +51,5 @@ def test_kill_during_writes_never_blocks_a_restart(tmp_path):
             state = checkpoint.load(tmp_path / "checkpoints", Trainer(LearnerSettings(device="cpu")))
             assert state["weights_version"] >= 1
         if (tmp_path / "replay.npz").is_file():
-            assert Table(5000).load(tmp_path / "replay.npz")["inserted"] >= 0
+            assert Table(5000).load(tmp_path / "replay.npz")["round"] >= 0
     assert checkpoint.exists(tmp_path / "checkpoints") and (tmp_path / "replay.npz").is_file()

@@ -221,6 +221,9 @@ def test_a_killed_actor_is_restarted_and_its_browser_goes(stack):
 def test_a_killed_learner_resumes_from_its_checkpoint_and_versions_go_on_upward(stack):
     run, heard = stack.run, stack.heard
     learner = run.service("learner")
+    # A row older than two checkpoint intervals, for the resumed one to be held against.
+    assert wait_for(lambda: any(r["time"] < time.time() - 2 * CHECKPOINT_INTERVAL_S
+                                for r in run.rows()), 30, 0.2), "the learner writes no rows"
     start = len(heard.versions)
     before = max(heard.versions)
     rows = run.rows()
