@@ -12,13 +12,15 @@ import zenoh
 
 from proto.architecture import WeightsMismatch, architecture_id, arrays, initial_parameters
 from proto.keys import Keys
-from proto.messages import ActorStatus, Episode, Progress, WireError, Weights, decode, encode
+from proto.messages import (ActorStatus, Episode, EvalRequest, Progress, WireError, Weights, decode,
+                            encode)
 from proto.heap import release_free_memory, tune_heap
 from proto.rejections import Rejections, defended
 from proto.transport import open_client, reliable_publisher, status_publisher
 
 from .chunks import ChunkStream, InsertCredit
 from .env import ChromeDinoEnv
+from .eval_rounds import EvalRounds
 from .inference import GreedyQ
 from .settings import ActorSettings
 
@@ -108,8 +110,12 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
           policy: EpsilonGreedy, session: zenoh.Session, stop: threading.Event) -> None:
     session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
     session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
+    rounds = EvalRounds()
+    session.declare_subscriber(keys.evaluate(actor_id),
+                               defended(EvalRequest, rounds.offer, policy.rejections))
     credit = InsertCredit(session, keys, actor_id)
     episodes_pub = reliable_publisher(session, keys.episodes(actor_id))
+    evaluations_pub = reliable_publisher(session, keys.evaluations(actor_id))
     status_pub = status_publisher(session, keys.actor_status(actor_id))
     token = session.liveliness().declare_token(keys.alive("actor", actor_id))
     _fetch_latest(session, keys, policy)
@@ -122,8 +128,8 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     env_steps = episodes = 0
 
     def status() -> bytes:
-        return encode(ActorStatus(actor_id, chunks.incarnation, env_steps, episodes, policy.version,
-                                  policy.epsilon, policy.rejections.snapshot(),
+        return encode(ActorStatus(actor_id, chunks.incarnation, env_steps + rounds.steps, episodes,
+                                  policy.version, policy.epsilon, policy.rejections.snapshot(),
                                   credit.waited_s))
 
     def heartbeat() -> None:
@@ -135,9 +141,31 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     beat = threading.Thread(target=heartbeat, name="status", daemon=True)
     beat.start()
 
+    def episode_ended(info: dict, truncated: bool) -> None:
+        nonlocal episodes
+        episodes += 1
+        episodes_pub.put(encode(Episode(actor_id, info["score"], info["steps"], truncated,
+                                        info["speed"], info.get("crashed_into", ""))))
+        chunks.flush()
+
     obs, info = env.reset(seed=seed)
     chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
     while not stop.is_set():
+        request = rounds.take()
+        if request is not None:
+            # The episode under way ends here, as truncated, and training starts a new one
+            # after the round, from a seed of its own (not the round's last).
+            if info["steps"]:
+                episode_ended(info, True)
+            result = rounds.play(request, env, policy, chunks, stop)
+            if result is None:
+                break
+            evaluations_pub.put(encode(result))
+            log.info("actor %s: evaluation round %d with weights v%d: scores %s", actor_id,
+                     result.round, result.policy_version, result.scores.tolist())
+            obs, info = env.reset(seed=int(policy.rng.integers(2**31 - 1)))
+            chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
+            continue
         policy.refresh()
         epsilon = policy.epsilon
         action = policy.act(obs)
@@ -148,10 +176,7 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
         else:
             chunks.add(obs[-1], 0, action, reward, int(terminated), epsilon)
         if terminated or truncated:
-            episodes += 1
-            episodes_pub.put(encode(Episode(actor_id, info["score"], info["steps"], bool(truncated),
-                                            info["speed"], info.get("crashed_into", ""))))
-            chunks.flush()
+            episode_ended(info, bool(truncated))
             obs, info = env.reset()
             chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
     beat.join()

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from pathlib import Path
 
 import zenoh
@@ -17,6 +18,7 @@ from . import checkpoint
 log = logging.getLogger("learner")
 
 NOT_FINITE_LOG_EVERY_S = 10.0
+RECENT = 4  # versions kept encoded: an evaluation round names the one it played
 
 
 class WeightsBroadcaster:
@@ -32,6 +34,7 @@ class WeightsBroadcaster:
         self.not_finite = 0
         self._ckpt_dir = ckpt_dir
         self._latest: bytes | None = None
+        self._recent: deque[tuple[int, bytes]] = deque(maxlen=RECENT)
         self._last_warning = -NOT_FINITE_LOG_EVERY_S
         self._pub = newest_publisher(session, keys.weights)
         self._queryable = session.declare_queryable(keys.weights_latest, self._answer)
@@ -53,7 +56,12 @@ class WeightsBroadcaster:
         checkpoint.record_version(self._ckpt_dir, self.version)
         payload = encode(msg)
         self._latest = payload
+        self._recent.append((self.version, payload))
         self._pub.put(payload)
+
+    def payload_of(self, version: int) -> bytes | None:
+        """The encoded weights of ``version``, if it is one of the newest published."""
+        return next((p for v, p in self._recent if v == version), None)
 
     def _answer(self, query: zenoh.Query) -> None:
         latest = self._latest

@@ -9,6 +9,7 @@ published, recorded at each broadcast.
 from __future__ import annotations
 
 import io
+import json
 import os
 from pathlib import Path
 
@@ -22,6 +23,9 @@ from .trainer import Trainer
 
 STATE_FILE = "learner.pt"
 VERSION_FILE = "weights_version"
+BEST_DIR = "best"
+"""Beside checkpoints/: the weights of the best evaluation round, and that round's figures."""
+BEST_FIGURES = "evaluation.json"
 
 
 class CheckpointError(RuntimeError):
@@ -57,11 +61,27 @@ def recorded_version(directory: Path) -> int:
         return 0
 
 
-def save(directory: Path, trainer: Trainer, weights_version: int, fleet: dict) -> None:
+def save_best(directory: Path, weights: bytes, figures: dict) -> None:
+    """The best round's encoded weights (what ``dino eval --policy`` reads) and figures."""
+    directory.mkdir(parents=True, exist_ok=True)
+    _write_atomic(directory / WEIGHTS_FILE, weights)
+    _write_atomic(directory / BEST_FIGURES, json.dumps(figures, indent=1).encode())
+
+
+def read_best(directory: Path) -> dict | None:
+    try:
+        return json.loads((directory / BEST_FIGURES).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def save(directory: Path, trainer: Trainer, weights_version: int, fleet: dict,
+         evaluations: dict | None = None) -> None:
     directory.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     torch.save({"trainer": trainer.state_dict(), "arch": trainer.online.arch,
-                "weights_version": weights_version, "fleet": fleet}, buf)
+                "weights_version": weights_version, "fleet": fleet,
+                "evaluations": evaluations}, buf)
     _write_atomic(directory / STATE_FILE, buf.getvalue())
     _write_atomic(directory / WEIGHTS_FILE, encode(to_weights(trainer.online, weights_version)))
 

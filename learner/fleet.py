@@ -171,6 +171,10 @@ class FleetCounters:
                 return True
             return bool(self.statuses) and self.alive <= self.statuses.keys()
 
+    def alive_actors(self) -> set[str]:
+        with self._lock:
+            return set(self.alive)
+
     def env_steps(self) -> int:
         """Environment steps of the run: every actor, stopped and restarted ones included."""
         with self._lock:

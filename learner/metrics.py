@@ -42,6 +42,12 @@ class MetricsLog:
             self._tb.add_scalar("charts/episodic_return", e["score"], e["env_steps"])
             self._tb.add_scalar("charts/episode_length", e["length"], e["env_steps"])
 
+    def evaluation(self, figures: dict, env_steps: int) -> None:
+        """An evaluation round's scalars, at the run's env steps when it was answered."""
+        self._tb.add_scalar("eval/episodic_return", figures["eval_score_mean"], env_steps)
+        self._tb.add_scalar("eval/episode_length", figures["eval_length_mean"], env_steps)
+        self._tb.add_scalar("eval/at_cap", figures["eval_at_cap"], env_steps)
+
     def record(self, now: float, counters: dict) -> dict:
         """Write the row of the window since the previous call; returns the row.
 

@@ -16,6 +16,7 @@ from proto.transport import open_client, reliable_publisher, status_publisher
 
 from . import checkpoint
 from .broadcast import WeightsBroadcaster
+from .evaluations import Evaluations, describe
 from .fleet import FleetCounters
 from .metrics import MetricsLog
 from .prefetch import Prefetcher
@@ -51,7 +52,10 @@ class Learner:
         self.priorities_pub = reliable_publisher(session, keys.priorities)
         self.prefetch = Prefetcher(session, keys, settings, self.fleet.rejections)
         self.token = session.liveliness().declare_token(keys.alive("learner", "0"))
-        self.metrics = MetricsLog(Path(settings.runs_dir) / settings.run, time.time())
+        run_dir = Path(settings.runs_dir) / settings.run
+        self.evaluations = Evaluations(settings, run_dir, restored.get("evaluations"))
+        self.evaluations.attach(session, keys, self.fleet.rejections)
+        self.metrics = MetricsLog(run_dir, time.time())
         if not resumed:
             self.metrics.settings(settings)
         self.batch_wait_s = 0.0  # over the process's life: the loop's time waiting for batches
@@ -102,6 +106,8 @@ class Learner:
                     self.progress_pub.put(encode(Progress(env_steps, epsilon_at(s, env_steps),
                                                           self.weights.version)))
                     self.next_progress = now + PROGRESS_EVERY_S
+                if self.evaluations.enabled:
+                    self._evaluate(now)
                 if now >= self.next_log:
                     self._log_window()
                     self.next_log = now + s.log_interval_s
@@ -127,8 +133,17 @@ class Learner:
         if trainer.updates % s.checkpoint_every == 0:
             self._save_checkpoint()
 
+    def _evaluate(self, now: float) -> None:
+        """Whatever the evaluation schedule calls for; a round answered is logged."""
+        figures = self.evaluations.tick(now, self.fleet.alive_actors(), self.weights.version,
+                                        self.weights.payload_of)
+        if figures is not None:
+            log.info(describe(figures, self.evaluations.best_dir))
+            self.metrics.evaluation(figures, self.fleet.env_steps())
+
     def _save_checkpoint(self) -> None:
-        checkpoint.save(self.ckpt_dir, self.trainer, self.weights.version, self.fleet.carried())
+        checkpoint.save(self.ckpt_dir, self.trainer, self.weights.version, self.fleet.carried(),
+                        self.evaluations.carried())
         self.next_checkpoint = time.monotonic() + self.settings.checkpoint_interval_s
 
     def _log_window(self) -> None:
@@ -151,7 +166,8 @@ class Learner:
                 "batch_wait_s": round(self.batch_wait_s, 3),
                 "waiting_for_data": self.prefetch.waiting_for_data,
                 "learner_rate_limited": self.prefetch.rate_limited,
-                "rejected": self.fleet.rejections.snapshot()}
+                "rejected": self.fleet.rejections.snapshot(),
+                **self.evaluations.counters()}
 
 
 def run(settings: LearnerSettings, stop: threading.Event) -> None:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Annotated, Literal, get_args
 
 from proto.bounds import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, POSITIVE, Range
-from proto.messages import MAX_BATCH, MAX_N_STEP
+from proto.messages import MAX_BATCH, MAX_EVAL_EPISODES, MAX_N_STEP
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER, SHM_MB
 
@@ -68,6 +68,16 @@ class LearnerSettings:
     """Gradient steps between two checkpoints (one is also written on SIGTERM)."""
     checkpoint_interval_s: Annotated[float, NON_NEGATIVE] = 60.0
     """Seconds between two checkpoints, whatever the updates: a kill loses at most this much training (0: off)."""
+    eval_interval_s: Annotated[float, NON_NEGATIVE] = 120.0
+    """Seconds of wall time from one evaluation round's end (or the start) to the next: greedy episodes on fixed seeds played by one actor, the best round's weights kept in runs/<run>/best/ (0: no evaluation)."""
+    eval_episodes: Annotated[int, Range(1, MAX_EVAL_EPISODES)] = 5
+    """Episodes per evaluation round."""
+    eval_seed: int = 2000
+    """Episode i of a round is played from game seed eval_seed + i (dino eval's report uses 1000-1019)."""
+    eval_max_steps: Annotated[int, AT_LEAST_ONE] = 10_000
+    """Each evaluation episode is truncated after this many steps."""
+    eval_timeout_s: Annotated[float, POSITIVE] = 1_800.0
+    """A round not answered in this many seconds is given up (as one whose actor left), and the next is asked."""
     resume: ResumeMode = "no"
     """Continue the run from runs/<run>/checkpoints/ (counters, versions, optimizer): no, yes, or auto (where a checkpoint is there)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -176,24 +176,29 @@ def _permissions(keys: Keys, actor: str | None) -> dict[str, dict[str, list[str]
     ``actor`` is the one actor id an actor user may use; None: any.
     """
     if actor is None:
-        puts = [keys.all_transitions, keys.all_episodes, keys.all_actor_status]
+        puts = [keys.all_transitions, keys.all_episodes, keys.all_actor_status,
+                keys.all_evaluations]
+        asked = keys.all_evaluate
         token = keys.all_alive("actor")
     else:
-        puts = [keys.transitions(actor), keys.episodes(actor), keys.actor_status(actor)]
+        puts = [keys.transitions(actor), keys.episodes(actor), keys.actor_status(actor),
+                keys.evaluations(actor)]
+        asked = keys.evaluate(actor)
         token = keys.alive("actor", actor)
     return {
         "actor": {
             "put": puts,
             "query": [keys.credit, keys.weights_latest],
-            "declare_subscriber": [keys.weights, keys.progress],
+            "declare_subscriber": [keys.weights, keys.progress, asked],
             "liveliness_token": [token],
         },
         "learner": {
-            "put": [keys.weights, keys.progress, keys.priorities],
+            "put": [keys.weights, keys.progress, keys.priorities, keys.all_evaluate],
             "query": [keys.sample],
             "declare_queryable": [keys.weights_latest],
             "reply": [keys.weights_latest],
-            "declare_subscriber": [keys.all_episodes, keys.all_actor_status, keys.replay_stats],
+            "declare_subscriber": [keys.all_episodes, keys.all_actor_status, keys.replay_stats,
+                                   keys.all_evaluations],
             "liveliness_token": [keys.all_alive("learner")],
             "declare_liveliness_subscriber": [keys.all_alive("actor")],
             "liveliness_query": [keys.all_alive("actor")],

@@ -48,6 +48,21 @@ class Keys:
     def all_actor_status(self) -> str:
         return f"{self.prefix}/actor_status/*"
 
+    # learner <-> one actor: evaluation while training
+    def evaluate(self, actor: str) -> str:
+        return f"{self.prefix}/evaluate/{_check_segment(actor, 'actor id')}"
+
+    @property
+    def all_evaluate(self) -> str:
+        return f"{self.prefix}/evaluate/*"
+
+    def evaluations(self, actor: str) -> str:
+        return f"{self.prefix}/evaluations/{_check_segment(actor, 'actor id')}"
+
+    @property
+    def all_evaluations(self) -> str:
+        return f"{self.prefix}/evaluations/*"
+
     # learner <-> replay
     @property
     def sample(self) -> str:

@@ -73,7 +73,8 @@ Episode = build("Episode", "episode", 2, SMALL_BYTES,
     ACTOR,
     Field("score", Int(), "the game's own score, as shown on screen"),
     Field("length", Int(), "agent steps"),
-    Field("truncated", Bool(), "ended by a step cap or a browser restart, not a crash"),
+    Field("truncated", Bool(), "ended by a step cap, a browser restart or an evaluation "
+          "round (`eval_request`), not a crash"),
     Field("speed", Float(0.0), "the game's speed at the end", 0.0),
     Field("obstacle", Str(0, 64), "what the dino ran into, by the game's own type name: "
           "`cactusSmall`, `cactusLarge` or `pterodactyl_<y>` (its height, 50, 75 or 100); empty "
@@ -84,8 +85,9 @@ ActorStatus = build("ActorStatus", "actor_status", 2, SMALL_BYTES,
         "An actor's cumulative counters, published about once a second.", [
     ACTOR,
     Field("incarnation", Int(), "as in its chunks; the counters start again with each"),
-    Field("env_steps", Int(), "steps since the process started"),
-    Field("episodes", Int(), "episodes since the process started"),
+    Field("env_steps", Int(), "steps since the process started, evaluation rounds' included"),
+    Field("episodes", Int(), "`episode` messages sent since the process started (an "
+          "evaluation round's episodes are in its `evaluation`)"),
     Field("policy_version", Int(), "weights version in use"),
     Field("epsilon", EPSILON, "the epsilon it acts with"),
     Field("rejected", Counts(), "payloads the actor refused, per reason", {}),
@@ -97,6 +99,34 @@ Progress = build("Progress", "progress", 1, SMALL_BYTES,
     Field("env_steps", Int(), "the run's total"),
     Field("epsilon", EPSILON, "the epsilon actors act with"),
     Field("weights_version", Int(), "newest published"),
+])
+
+MAX_EVAL_EPISODES = 100
+
+EvalRequest = build("EvalRequest", "eval_request", 1, SMALL_BYTES,
+        "The learner asks one actor to play greedy episodes with given weights, for its "
+        "evaluation while training.", [
+    ACTOR,
+    Field("round", Int(1), "the learner's count of evaluations asked for in the run, 1, 2, "
+          "...; an actor plays each round once"),
+    Field("weights_version", Int(), "the version to play: the actor waits until it holds "
+          "this one or a newer"),
+    Field("seed", Int(), "episode i is played from game seed `seed` + i"),
+    Field("episodes", Int(1, MAX_EVAL_EPISODES), "episodes to play"),
+    Field("max_steps", Int(1), "each episode is truncated after this many steps"),
+])
+
+Evaluation = build("Evaluation", "evaluation", 1, SMALL_BYTES + 16 * MAX_EVAL_EPISODES,
+        "The greedy episodes an actor played for an `eval_request`.", [
+    ACTOR,
+    Field("round", Int(1), "the request's"),
+    Field("policy_version", Int(), "the weights version played, the same for every episode"),
+    Field("seed", Int(), "the request's"),
+    Field("max_steps", Int(1), "the request's"),
+    _steps(1, MAX_EVAL_EPISODES, "scores", "episodes played"),
+    Field("scores", Array("<i8", ("n",), 0), "each episode's score, as the game shows it"),
+    Field("lengths", Array("<i8", ("n",), 1), "each episode's steps, at most `max_steps` (which "
+          "means that it reached the cap)"),
 ])
 
 SampleRequest = build("SampleRequest", "sample_request", 1, SMALL_BYTES,
@@ -247,8 +277,9 @@ MAX_PAYLOAD = max(Batch.MAX_BYTES, Weights.MAX_BYTES, TransitionChunk.MAX_BYTES)
 """The largest valid payload; the Zenoh links refuse anything larger before it is stored."""
 
 MESSAGE_TYPES = {m.TYPE: m for m in (TransitionChunk, Episode, ActorStatus, Progress,
-                                     SampleRequest, Batch, PriorityUpdate, CreditRequest,
-                                     Credit, ReplayStats, Weights)}
+                                     EvalRequest, Evaluation, SampleRequest, Batch,
+                                     PriorityUpdate, CreditRequest, Credit, ReplayStats,
+                                     Weights)}
 
 
 def _binary_bytes(value) -> int:

@@ -65,6 +65,12 @@ MESSAGES = {
     m.ActorStatus: st.builds(m.ActorStatus, ids, u32, u32, u32, u32, unit,
                              st.dictionaries(ids, u32, max_size=3), nonneg),
     m.Progress: st.builds(m.Progress, u32, unit, u32),
+    m.EvalRequest: st.builds(m.EvalRequest, ids, st.integers(1, 2**40), u32, u32,
+                             st.integers(1, m.MAX_EVAL_EPISODES), st.integers(1, 2**40)),
+    m.Evaluation: st.builds(lambda actor, r, v, seed, n, rng: m.Evaluation(
+        actor, r, v, seed, 10_000, np.random.default_rng(rng).integers(0, 50_000, n),
+        np.random.default_rng(rng).integers(1, 10_001, n)),
+        ids, st.integers(1, 2**40), u32, u32, st.integers(1, m.MAX_EVAL_EPISODES), u32),
     m.SampleRequest: st.builds(m.SampleRequest, st.integers(1, m.MAX_BATCH), st.integers(1, m.MAX_N_STEP)),
     m.Batch: batches(),
     m.PriorityUpdate: st.builds(lambda n, seed: m.PriorityUpdate(

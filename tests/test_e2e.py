@@ -19,14 +19,17 @@ def _rows(path):
 def test_whole_loop_trains_delivers_weights_and_stops_cleanly(tmp_path, router_endpoint):
     metrics = tmp_path / "e2e" / "metrics.jsonl"
     up = dino("up", "--actors", "1", "--run", "e2e", "--router", router_endpoint,
-              "--runs-dir", str(tmp_path), "--log-interval-s", "3", "--min-size", "300")
+              "--runs-dir", str(tmp_path), "--log-interval-s", "3", "--min-size", "300",
+              "--eval-interval-s", "5", "--eval-episodes", "2", "--eval-max-steps", "30")
     try:
-        # Trained weights (v2 comes after the learner's first 50 updates) reach the actor, and
-        # two windows see its env steps (the first window may already hold v2 on a slow machine).
+        # Trained weights (v2 comes after the learner's first 50 updates) reach the actor, two
+        # windows see its env steps (the first window may already hold v2 on a slow machine),
+        # and the actor has answered an evaluation round.
         def done():
             rows = _rows(metrics)
             return rows if (len(rows) >= 2 and rows[-1]["env_steps"] > rows[0]["env_steps"]
-                            and max(rows[-1]["actor_policy_versions"].values() or [0]) >= 2) else None
+                            and max(rows[-1]["actor_policy_versions"].values() or [0]) >= 2
+                            and (rows[-1]["eval_round"] or 0) >= 1) else None
         rows = wait_for(done, timeout_s=150, every_s=1)
         assert rows, f"no trained weights reached the actor; metrics rows: {_rows(metrics)}"
         browsers = browser_descendants(up.pid)
@@ -74,3 +77,16 @@ def test_whole_loop_trains_delivers_weights_and_stops_cleanly(tmp_path, router_e
     for password in passwords:
         assert not any(password.encode() in blob for blob in written), "a password was written out"
     assert "router listening on" in out and "users from" in out
+
+    # Evaluation while training: the round's figures in the log and the metrics, the best
+    # round's weights in best/, which dino eval plays.
+    evaluated = [r for r in rows if r["eval_round"]]
+    assert evaluated[-1]["eval_episodes"] == 2 and evaluated[-1]["eval_actor"] == "actor-0"
+    assert all(1 <= evaluated[-1][k] for k in ("eval_max_steps", "eval_length_mean"))
+    assert re.search(r"learner INFO +eval round 1 \(actor-0, weights v\d+, 2 episodes, cap 30", out), out[-3000:]
+    best = tmp_path / "e2e" / "best"
+    assert evaluated[-1]["eval_best_round"] >= 1 and (best / "weights.msgpack").is_file()
+    played = dino("eval", "--policy", str(best), "--episodes", "1", "--max-steps", "20",
+                  "--no-progress")
+    out, _ = played.communicate(timeout=120)
+    assert played.returncode == 0 and "score mean" in out, out[-2000:]

@@ -21,6 +21,7 @@ pytestmark = pytest.mark.slow
 
 PER_KEY = 10_000
 ME = "fuzz-x"  # the actor id in the keys the payloads go to
+ACTOR = "actor-0"  # dino up's actor, the one an eval_request is for
 
 
 def _bin(fmt: str, values) -> bytes:
@@ -53,6 +54,11 @@ def _valid() -> dict[str, dict]:
         "weights": {"t": "weights", "v": 1, "version": 10**9, "arch": "tiny",
                     "tensors": {"w": ["<f4", [2, 3], tensor]}, "checksum": zlib.crc32(tensor)},
         "progress": {"t": "progress", "v": 1, "env_steps": 10, "epsilon": 0.1, "weights_version": 1},
+        "eval_request": {"t": "eval_request", "v": 1, "actor": ACTOR, "round": 10**9,
+                         "weights_version": 1, "seed": 2000, "episodes": 1, "max_steps": 10},
+        "evaluation": {"t": "evaluation", "v": 1, "actor": ME, "round": 1, "policy_version": 1,
+                       "seed": 2000, "max_steps": 100, "n": n, "scores": _bin("q", [5, 6]),
+                       "lengths": _bin("q", [10, 100])},
     }
 
 
@@ -61,10 +67,11 @@ OUT_OF_DOMAIN = {"chunk": ("actions", bytes([0, 7])), "priorities": ("priorities
                  "sample_request": ("batch", 0), "credit_request": ("steps", 0),
                  "episode": ("score", -1), "actor_status": ("epsilon", 2.0),
                  "replay_stats": ("size", -1), "weights": ("version", -1),
-                 "progress": ("epsilon", -1.0)}
-ARRAY = {"chunk": "first", "priorities": "ids"}
+                 "progress": ("epsilon", -1.0), "eval_request": ("episodes", 0),
+                 "evaluation": ("round", 0)}
+ARRAY = {"chunk": "first", "priorities": "ids", "evaluation": "scores"}
 LIMIT = {"chunk": 1024 * 6416 + 4096, "priorities": 512 * 12 + 1024, "replay_stats": 256 * 1024,
-         "weights": 32 * 2**20}  # the others: 1 KB
+         "weights": 32 * 2**20, "evaluation": 1024 + 16 * 100}  # the others: 1 KB
 
 
 def hostile(kind: str, count: int):
@@ -119,7 +126,9 @@ def test_hostile_payloads_on_every_key_while_training(tmp_path, router_endpoint)
             ("learner", "put", keys.actor_status(ME), "actor_status"),
             ("learner", "put", keys.replay_stats, "replay_stats"),
             ("actor", "put", keys.weights, "weights"),
-            ("actor", "put", keys.progress, "progress")]
+            ("learner", "put", keys.evaluations(ME), "evaluation"),
+            ("actor", "put", keys.progress, "progress"),
+            ("actor", "put", keys.evaluate(ACTOR), "eval_request")]
     expected = {"replay": Counter(), "learner": Counter(), "actor": Counter()}
     try:
         assert wait_for(lambda: (last() or {}).get("updates", 0) > 50, 150, 1), "no training"
