@@ -136,6 +136,33 @@ def throughput(runs: list[Run], path: Path) -> None:
     plt.close(fig)
 
 
+def evaluation_curves(runs: list[Run], path: Path) -> bool:
+    """Each round's score mean against training time, a line per run; False: no rounds."""
+    from .evaluations import rounds
+
+    curves = [(r, rounds(r)) for r in runs]
+    curves = [(r, rs) for r, rs in curves if rs]
+    if not curves:
+        return False
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(10, 4))
+    for r, rs in curves:
+        ax.plot([x.training_s / 60 for x in rs], [x.score_mean for x in rs], marker="o", ms=3,
+                lw=1, label=f"{r.name} (seed {r.seed})")
+        solved = [x for x in rs if x.solved]
+        if solved:
+            ax.scatter([solved[0].training_s / 60], [solved[0].score_mean], s=60, marker="*",
+                       zorder=3, color=ax.lines[-1].get_color())
+    ax.set_xlabel("training wall time (min)")
+    ax.set_ylabel("evaluation round: score mean")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
 def draw_all(runs: list[Run], groups: dict[str, list[Run]], out: Path) -> list[tuple[str, str]]:
     """Every figure; returns (file name, caption) of those drawn."""
     drawn = []
@@ -149,6 +176,10 @@ def draw_all(runs: list[Run], groups: dict[str, list[Run]], out: Path) -> list[t
         drawn.append(("figure4.png", "Figure 4: score per epoch, DQN vs DDQN (paper preset)"))
     if epochs(groups, ("dqn", "esarsa"), out / "figure5.png", "DQN vs Expected SARSA"):
         drawn.append(("figure5.png", "Figure 5: score per epoch, DQN vs Expected SARSA (paper preset)"))
+    if evaluation_curves(runs, out / "evaluation.png"):
+        drawn.append(("evaluation.png", "Evaluation while training: each round's score mean "
+                                        "against training wall time, per run; a star marks "
+                                        "the first round with every episode at its cap"))
     throughput(runs, out / "throughput.png")
     drawn.append(("throughput.png", "Throughput over training: env steps/s, updates/s and "
                                     "samples per insert, per log window"))

@@ -13,7 +13,7 @@ import numpy as np
 
 from cli.presets import DEFAULT
 
-from . import collapse
+from . import collapse, evaluations
 from .results import Run, defaults, group, seed_std
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
@@ -369,6 +369,7 @@ def write_report(runs: list[Run], out: Path) -> Path:
         "## Each run: how far it got, and what limited it", per_run_table(runs),
         "## Where the agent dies", deaths_table(runs),
         "## After a long episode", collapse_table(runs),
+        "## Evaluation while training", evaluations.table(runs),
         "## Figures",
         *[f"![{title}]({rel}/{name})\n\n*{title}*" for name, title in figures],
     ]

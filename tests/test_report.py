@@ -219,3 +219,32 @@ def test_what_the_replay_held_around_the_first_long_episode(tmp_path):
     assert main([str(d), "--out", str(tmp_path / "out")]) == 0
     assert "| r | 1,000 | 12, 40,000 | 80.0%, 0.0% | 8.00 | 50 (50-50) | **no** |" \
         in (tmp_path / "out.md").read_text()
+
+
+def test_evaluation_while_training_rounds_and_the_time_to_solve(tmp_path):
+    from report.evaluations import rounds, table, time_to_solve
+    from report.results import Run
+
+    d = _run(tmp_path, "eval-0", "ddqn", 0, 900, windows=12, preset="best", eval_mean=30_000)
+    rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+    answered = [(1, 3.0, 400.0, 0), (2, 5.0, 9_000.0, 3), (3, 8.0, 12_786.0, 5)]
+    for row in rows:  # each row repeats the newest round answered before it
+        done = [a for a in answered if 1000.0 + 10 * a[1] <= row["time"]]
+        row.update(dict.fromkeys(("eval_round", "eval_time", "eval_score_mean", "eval_at_cap",
+                                  "eval_episodes", "eval_max_steps")))
+        if done:
+            number, at, mean, cap = done[-1]
+            row.update(eval_round=number, eval_time=1000.0 + 10 * at, eval_score_mean=mean,
+                       eval_at_cap=cap, eval_episodes=5, eval_max_steps=10_000)
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    run = Run.load(d)
+    got = rounds(run)
+    assert [r.number for r in got] == [1, 2, 3]
+    assert [r.training_s for r in got] == [40.0, 60.0, 90.0]  # the rows' training clock
+    assert time_to_solve(run) == 90.0
+    text = table([run])
+    assert "| eval-0 | 0 | 3 | 10,000 | 12,786, 5 of 5 | 1.5 | 30,000 (final weights) |" in text
+    assert "Median time to solve over 1 run(s): 1.5 min, within the target of 25 min." in text
+    assert main([str(d), "--out", str(tmp_path / "out")]) == 0
+    report = (tmp_path / "out.md").read_text()
+    assert "## Evaluation while training" in report and "evaluation.png" in report
