@@ -1,4 +1,5 @@
-"""``dino secrets``: make (or complete) a run's credentials, for dino up's router or compose."""
+"""``dino secrets``: make (or complete) a run's credentials, for dino up's router, compose or
+Kubernetes."""
 from __future__ import annotations
 
 import argparse
@@ -9,6 +10,10 @@ from pathlib import Path
 
 from proto.access import (ROLES, SHARED_ACTOR, TLS, USERS, CredentialsError, actor_user,
                           ensure_secrets, ensure_tls, read_users, secrets_dir)
+
+KUSTOMIZATION = "kustomization.yaml"
+# The Secret of each credentials file, by the names deploy/kubernetes/base's workloads mount.
+SECRET_NAMES = {USERS: "dino-router", **{role: f"dino-{role}" for role in ROLES}}
 
 
 def add_flags(parser: argparse.ArgumentParser) -> None:
@@ -26,6 +31,10 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-host", action="append", default=[], metavar="HOST",
                         help="a name or address clients reach the router by, for its "
                              "certificate (default: localhost, 127.0.0.1 and this host's name)")
+    parser.add_argument("--kustomize", action="store_true",
+                        help="also write kustomization.yaml beside them: a kustomize Component "
+                             "that makes each role's file a Secret of its own (deploy/kubernetes "
+                             "takes deploy/kubernetes/secrets)")
     parser.add_argument("--owner", default="", metavar="UID[:GID]",
                         help="give the files to this user, the one the containers run as "
                              "(10001 for docker/Dockerfile's images); needs root")
@@ -38,6 +47,8 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         if args.tls:
             hosts = args.tls_host or ["localhost", "127.0.0.1", socket.gethostname()]
             written += [f"{TLS}/{name}" for name in ensure_tls(folder, hosts)]
+        if args.kustomize:
+            write_kustomization(folder)
     except (CredentialsError, ValueError) as exc:
         print(f"dino secrets: error: {exc}", file=sys.stderr)
         return 1
@@ -58,4 +69,17 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
           f"new: {', '.join(written) or 'none'}")
     print(f"the router reads {folder / USERS}; each service reads its own file "
           f"({', '.join(ROLES[:2])}, {actor_user('<id>')} or {SHARED_ACTOR} for any actor)")
+    if args.kustomize:
+        print(f"kustomize makes the Secrets {', '.join(SECRET_NAMES.values())} of "
+              f"{folder / KUSTOMIZATION} (kubectl apply -k deploy/kubernetes)")
     return 0
+
+
+def write_kustomization(folder: Path) -> None:
+    """A kustomize Component of one Secret per role, each holding that role's file only."""
+    lines = ["# Written by dino secrets --kustomize: the files beside it as Secrets, one per role.",
+             "apiVersion: kustomize.config.k8s.io/v1alpha1", "kind: Component",
+             "secretGenerator:"]
+    for file, name in SECRET_NAMES.items():
+        lines += [f"  - name: {name}", f"    files: [{file}]"]
+    (folder / KUSTOMIZATION).write_text("\n".join(lines) + "\n")
