@@ -1,0 +1,55 @@
+# The replay, a StatefulSet: each replica keeps its own runs volume (the claim runs-replay-<n>)
+# across restarts and rescheduling, and goes on from its snapshot there,
+# /data/runs/<run>/replay/replay.npz (DINO_RESUME=auto, settings.env), as compose does.
+# One replica today; a sharded replay would take its shard from the pod's ordinal, the label
+# apps.kubernetes.io/pod-index.
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: replay
+  labels: {app.kubernetes.io/name: replay}
+spec:
+  replicas: 1
+  podManagementPolicy: Parallel
+  selector:
+    matchLabels: {app.kubernetes.io/name: replay}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: replay}
+    spec:
+      terminationGracePeriodSeconds: 60  # it writes its snapshot on SIGTERM
+      containers:
+        - name: replay
+          image: dino/replay
+          env:
+            - {name: DINO_ROUTER, value: tcp/router:7447}
+            - {name: DINO_CREDENTIALS, value: /run/secrets/replay}
+            - {name: DINO_RUNS_DIR, value: /data/runs}
+          envFrom:
+            - configMapRef: {name: dino-settings}
+          resources:
+            requests: {cpu: 500m, memory: 1Gi}
+            limits: {cpu: "1", memory: 2Gi}
+          readinessProbe:
+            exec: {command: [dino-healthcheck, connected, "7447"]}
+            periodSeconds: 10
+            timeoutSeconds: 5
+          livenessProbe:
+            exec: {command: [dino-healthcheck, connected, "7447"]}
+            initialDelaySeconds: 60
+            periodSeconds: 30
+            timeoutSeconds: 5
+            failureThreshold: 3
+          volumeMounts:
+            - {name: runs, mountPath: /data/runs}
+            - {name: credentials, mountPath: /run/secrets, readOnly: true}
+      volumes:
+        - name: credentials
+          secret: {secretName: dino-replay, defaultMode: 0440}
+  volumeClaimTemplates:
+    - metadata:
+        name: runs
+      spec:
+        accessModes: [ReadWriteOnce]
+        resources:
+          requests: {storage: 10Gi}
