@@ -88,6 +88,12 @@ def _fetch_latest(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> 
                 policy.rejections.add(exc.reason, keys.weights_latest)
 
 
+def follow_learner(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) -> None:
+    """Offer ``policy`` every weights broadcast, and follow the learner's epsilon."""
+    session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
+    session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
+
+
 def run(settings: ActorSettings, stop: threading.Event) -> None:
     tune_heap()
     actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
@@ -108,8 +114,7 @@ def run(settings: ActorSettings, stop: threading.Event) -> None:
 
 def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: ChromeDinoEnv,
           policy: EpsilonGreedy, session: zenoh.Session, stop: threading.Event) -> None:
-    session.declare_subscriber(keys.weights, defended(Weights, policy.offer, policy.rejections))
-    session.declare_subscriber(keys.progress, defended(Progress, policy.on_progress, policy.rejections))
+    follow_learner(session, keys, policy)
     rounds = EvalRounds()
     session.declare_subscriber(keys.evaluate(actor_id),
                                defended(EvalRequest, rounds.offer, policy.rejections))

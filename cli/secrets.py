@@ -25,6 +25,10 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--actor", action="append", default=[], metavar="ID",
                         help="also a credential for the actor of this id, limited to its own "
                              "keys (repeat for more); restart the router to let it in")
+    parser.add_argument("--host", default="", metavar="NAME",
+                        help="also a credential for the router of host NAME (dino router "
+                             "--connect), whose services are the --actor ids given (none: the "
+                             "shared actor), and hosts/NAME/, all that host holds")
     parser.add_argument("--tls", action="store_true",
                         help="also a CA and certificates, for tls/ endpoints (mutual TLS: each "
                              "service shows its own certificate too); needs openssl")
@@ -43,7 +47,7 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     folder = Path(args.dir) if args.dir else secrets_dir(args.runs_dir, args.run)
     try:
-        written = [p.name for p in ensure_secrets(folder, args.actor)]
+        written = [str(p.relative_to(folder)) for p in ensure_secrets(folder, args.actor, args.host)]
         if args.tls:
             hosts = args.tls_host or ["localhost", "127.0.0.1", socket.gethostname()]
             written += [f"{TLS}/{name}" for name in ensure_tls(folder, hosts)]

@@ -37,8 +37,9 @@ class Service:
 
 
 SERVICES = {
-    "router": Service("run a Zenoh router", "proto.router:RouterSettings",
-                      "proto.router:run_router"),
+    "router": Service("run a Zenoh router (the run's, or one host's with --connect)",
+                      "proto.router:RouterSettings", "proto.router:run_router",
+                      ("proto.router:LinkError",)),
     "replay": Service("run the replay service", "replay.settings:ReplaySettings",
                       "replay.service:run", ("replay.server:SnapshotError",
                                               "replay.rate_limiter:DeadlockRisk")),

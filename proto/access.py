@@ -7,7 +7,11 @@ A user's name says its role:
 - ``learner`` and ``replay``: the one learner and the one replay of the run;
 - ``actor.<id>``: one actor, which may use only its own id's keys;
 - ``actor``: any actor of the run, for hosts whose ids are not known ahead (compose
-  replicas): it may use every actor id's keys, and nothing else.
+  replicas): it may use every actor id's keys, and nothing else;
+- ``router.<host>``: the router of one host of services, linked to the run's router
+  (``dino router --connect``): it may do there what the users of its host may, for them.
+  ``hosts/<host>/`` holds what that host needs: its router's credentials (``router``), the
+  users it lets in (``users``: its actors) and their credentials (``dino secrets --host``).
 
 The router lets a user do only what its role's row in ``_permissions`` names, on the run's
 own keys; everything else, and every other run's keys, is denied.
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import re
 import secrets as _secrets
 import subprocess
 import tempfile
@@ -35,6 +40,9 @@ TLS = "tls"  # runs/<run>/secrets/tls: ca.pem, router.pem/.key, <user>.pem/.key
 CA = "ca.pem"
 ROUTER_CERT = "router"
 CERT_DAYS = "3650"  # how long the run's CA and certificates hold
+HOSTS = "hosts"  # runs/<run>/secrets/hosts/<host>: what one host of services holds
+HOST_ROUTER = "router"  # a host's router is the user router.<host>; its file there is "router"
+_HOST_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
 
 class CredentialsError(ValueError):
@@ -61,8 +69,18 @@ def actor_user(actor_id: str) -> str:
     return f"{SHARED_ACTOR}.{actor_id}"
 
 
-def ensure_secrets(folder: Path, actor_ids: list[str] = ()) -> list[Path]:
-    """Make the credentials the run needs in ``folder``, keeping those already there.
+def router_user(host: str) -> str:
+    """The user of the router of ``host``; CredentialsError for a name that cannot be one."""
+    if not _HOST_NAME.fullmatch(host):
+        raise CredentialsError(f"host name {host!r} must be 1-64 letters, digits, '.', '_' or "
+                               f"'-', starting with a letter or a digit")
+    return f"{HOST_ROUTER}.{host}"
+
+
+def ensure_secrets(folder: Path, actor_ids: list[str] = (), host: str = "") -> list[Path]:
+    """Make the credentials the run needs in ``folder``, keeping those already there; with
+    ``host``, those of that host's router too, and the host's folder (``actor_ids`` are its
+    actors; none: the shared ``actor``).
 
     Returns the files written. Passwords never leave these files.
     """
@@ -70,18 +88,46 @@ def ensure_secrets(folder: Path, actor_ids: list[str] = ()) -> list[Path]:
     folder.chmod(0o700)
     written = []
     users = {}
-    for user in (*ROLES, *map(actor_user, actor_ids)):
+    for user in (*ROLES, *map(actor_user, actor_ids), *([router_user(host)] if host else [])):
         path = folder / user
         if not path.is_file():
             _write_private(path, f"{user}:{_secrets.token_urlsafe(24)}\n")
             written.append(path)
         users[user] = read_credential(path)[1]
-    for path in folder.iterdir():  # actors added earlier by hand keep their credentials
-        if (path.name not in users and path.name.startswith(SHARED_ACTOR + ".")
+    for path in folder.iterdir():  # actors and hosts added earlier keep their credentials
+        if (path.name not in users and path.name.startswith((SHARED_ACTOR + ".", HOST_ROUTER + "."))
                 and not path.name.endswith(".tmp")):  # not one a crash left half written
             users[path.name] = read_credential(path)[1]
     _write_private(folder / USERS, "".join(f"{u}:{p}\n" for u, p in sorted(users.items())))
+    if host:
+        local = [actor_user(a) for a in actor_ids] or [SHARED_ACTOR]
+        written += _ensure_host(folder / HOSTS / host, router_user(host), local, users)
     return written
+
+
+def _ensure_host(place: Path, router: str, local: list[str], passwords: dict[str, str]) -> list[Path]:
+    """A host's folder: its router's credentials, the users it lets in (``local`` and those it
+    let in before) and each one's credentials. Returns the files it did not hold before."""
+    place.mkdir(mode=0o700, parents=True, exist_ok=True)
+    had = read_users(place / USERS) if (place / USERS).is_file() else []
+    members = sorted({*had, *local} & passwords.keys())
+    files = {HOST_ROUTER: [router], USERS: members, **{u: [u] for u in members}}
+    written = [place / name for name in files if not (place / name).is_file()]
+    for name, lines in files.items():
+        _write_private(place / name, "".join(f"{u}:{passwords[u]}\n" for u in lines))
+    return written
+
+
+def host_users(folder: str | Path, users: list[str]) -> dict[str, list[str]]:
+    """For each host's router among ``users``, the users of its host (``hosts/<host>/users``
+    in the secrets folder ``folder``); a router whose host has no such file is left out."""
+    out = {}
+    for user in users:
+        role, _, host = user.partition(".")
+        path = Path(folder) / HOSTS / host / USERS
+        if role == HOST_ROUTER and host and path.is_file():
+            out[user] = read_users(path)
+    return out
 
 
 def _openssl(*args: str) -> None:
@@ -219,22 +265,47 @@ _DELIVERED = ("put", "delete", "query", "reply", "declare_subscriber", "declare_
               "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 
 
-def access_control(run: str, users: list[str], tls: bool = False) -> dict:
+def _allowed(keys: Keys, user: str, hosted: list[str] = ()) -> dict[str, list[str]]:
+    """Per Zenoh message kind, the keys ``user`` may send or declare: its role's row (nothing
+    for a name of no role); for a host's router, every row of ``hosted``, its host's users."""
+    role, _, name = user.partition(".")
+    if role == HOST_ROUTER and name:
+        merged: dict[str, list[str]] = {}
+        for local in hosted:
+            for message, key_exprs in _allowed(keys, local).items():
+                merged[message] = list(dict.fromkeys([*merged.get(message, []), *key_exprs]))
+        return merged
+    if role not in ROLES or (name and role != SHARED_ACTOR):
+        return {}
+    try:
+        return _permissions(keys, name or None)[role]
+    except ValueError:  # an actor id that cannot be a key
+        return {}
+
+
+def access_control(run: str, users: list[str], tls: bool = False,
+                   hosts: dict[str, list[str]] | None = None, uplink: list[str] = ()) -> dict:
     """The router's ``access_control`` configuration for ``run`` and these users; with
-    ``tls`` a user must also present the client certificate of its name."""
+    ``tls`` a user must also present the client certificate of its name. ``hosts`` gives
+    the users of each host whose router is among ``users`` (``host_users``).
+
+    A host's own router is given ``uplink``, the network interfaces its link to the run's
+    router leaves by: what comes down that link was checked on its way into the run's
+    router, and the link, which carries no user name on this side, is known by them.
+    """
     keys = Keys(run)
     rules = [{"id": "deliver", "permission": "allow", "flows": ["egress"],
               "messages": list(_DELIVERED), "key_exprs": [f"{keys.prefix}/**"]}]
     subjects = [{"id": "run", "usernames": list(users)}]
     policies = [{"id": "deliver", "rules": ["deliver"], "subjects": ["run"]}]
+    if uplink:
+        rules.append({**rules[0], "id": "relay", "flows": ["ingress"]})
+        subjects.append({"id": "uplink", "interfaces": list(uplink)})
+        policies.append({"id": "uplink", "rules": ["deliver", "relay"], "subjects": ["uplink"]})
     for user in users:
-        role, _, actor = user.partition(".")
-        if role not in ROLES or (actor and role != SHARED_ACTOR):
+        allowed = _allowed(keys, user, (hosts or {}).get(user, []))
+        if not allowed:
             continue  # a name of no role gets nothing
-        try:
-            allowed = _permissions(keys, actor or None)[role]
-        except ValueError:  # an actor id that cannot be a key
-            continue
         for message, key_exprs in allowed.items():
             rid = f"{user}:{message}"
             rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],

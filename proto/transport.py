@@ -52,11 +52,9 @@ def insert_values(c: zenoh.Config, prefix: str, **values) -> None:
         c.insert_json5(f"{prefix}/{key}", json.dumps(value))
 
 
-def client_config(router: str, wait_for_router: bool = True,
-                  credentials: str = "", shm_pool: int = 0) -> zenoh.Config:
-    """A client of ``router``, authenticated by the user:password in file ``credentials``;
-    with ``shm_pool`` bytes of shared memory to send its large messages through."""
-    c = base_config("client", shm_pool)
+def connect_to(c: zenoh.Config, router: str, credentials: str = "") -> None:
+    """Connect to ``router`` as the user:password in file ``credentials`` (none: as nobody),
+    retrying fast once it is gone."""
     if credentials:
         user, password = read_credential(credentials)
         insert_values(c, "transport/auth/usrpwd", user=user, password=password)
@@ -66,9 +64,17 @@ def client_config(router: str, wait_for_router: bool = True,
                           enable_mtls=True, connect_certificate=files["cert"],
                           connect_private_key=files["key"])
     c.insert_json5("connect/endpoints", json.dumps([router]))
-    # Wait for the router instead of failing at once, and retry fast once it is gone.
-    c.insert_json5("connect/timeout_ms", "-1" if wait_for_router else "3000")
     c.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}')
+
+
+def client_config(router: str, wait_for_router: bool = True,
+                  credentials: str = "", shm_pool: int = 0) -> zenoh.Config:
+    """A client of ``router``, authenticated by the user:password in file ``credentials``;
+    with ``shm_pool`` bytes of shared memory to send its large messages through."""
+    c = base_config("client", shm_pool)
+    connect_to(c, router, credentials)
+    # Wait for the router instead of failing at once.
+    c.insert_json5("connect/timeout_ms", "-1" if wait_for_router else "3000")
     return c
 
 

@@ -5,7 +5,6 @@ resumes by itself."""
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ import time
 import pytest
 
 from conftest import ROOT, wait_for
+from netns import Procs, Star, ip
 
 pytestmark = [
     pytest.mark.slow,
@@ -20,7 +20,6 @@ pytestmark = [
     pytest.mark.skipif(shutil.which("ip") is None, reason="needs iproute2's ip"),
 ]
 
-HOST_A, HOST_B = "10.200.0.1", "10.200.0.2"  # only inside the namespaces made here
 RUN = "netns"
 
 # Runs in namespace A beside the replay: writes the replay's newest stats to a file.
@@ -43,87 +42,6 @@ with open_client(router, credentials=credentials) as session:
 """
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
-
-
-class Hosts:
-    """Namespaces A and B, joined by a veth pair: A is 10.200.0.1, B is 10.200.0.2."""
-
-    def __init__(self) -> None:
-        tag = f"{os.getpid() % 100000}"
-        self.a, self.b = f"dino-a-{tag}", f"dino-b-{tag}"
-        self.va, self.vb = f"dva{tag}", f"dvb{tag}"
-
-    def __enter__(self) -> "Hosts":
-        try:
-            _ip("netns", "add", self.a)
-            _ip("netns", "add", self.b)
-            _ip("link", "add", self.va, "type", "veth", "peer", "name", self.vb)
-            _ip("link", "set", self.va, "netns", self.a)
-            _ip("link", "set", self.vb, "netns", self.b)
-            _ip("-n", self.a, "addr", "add", f"{HOST_A}/24", "dev", self.va)
-            _ip("-n", self.b, "addr", "add", f"{HOST_B}/24", "dev", self.vb)
-            for ns, dev in ((self.a, self.va), (self.b, self.vb)):
-                _ip("-n", ns, "link", "set", "lo", "up")
-                _ip("-n", ns, "link", "set", dev, "up")
-        except BaseException:
-            self.__exit__()
-            raise
-        return self
-
-    def __exit__(self, *_exc) -> None:
-        for ns in (self.a, self.b):  # the veth pair goes with them
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-
-
-class Procs:
-    """Processes started in a namespace, each in its own process group, output to files."""
-
-    def __init__(self, logs) -> None:
-        self.logs = logs
-        self.procs: list[tuple[str, subprocess.Popen]] = []
-
-    def start(self, name: str, ns: str, *args: str) -> subprocess.Popen:
-        out = (self.logs / f"{name}.log").open("w")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *args], cwd=ROOT,
-                                env=env, stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-        out.close()
-        self.procs.append((name, proc))
-        return proc
-
-    def log(self, name: str) -> str:
-        return (self.logs / f"{name}.log").read_text(errors="replace")
-
-    def stop(self) -> None:
-        """SIGTERM (actors first, router last), then SIGKILL every group after 10 s."""
-        for _, proc in reversed(self.procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 10
-        for _, proc in reversed(self.procs):
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-        for _, proc in self.procs:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)  # chromedriver and Chromium with it
-            except ProcessLookupError:
-                pass
-            proc.wait()
-        wait_for(lambda: not self.left_behind(), timeout_s=10, every_s=0.2)
-
-    def left_behind(self) -> list[str]:
-        """Live processes of the groups started here (zombies are dead, awaiting a reaper)."""
-        groups = {str(p.pid) for _, p in self.procs}
-        out = subprocess.run(["ps", "-eo", "pgid=,stat=,args="], capture_output=True, text=True).stdout
-        rows = (line.split(None, 2) for line in out.splitlines())
-        return [" ".join(r) for r in rows if len(r) == 3 and r[0] in groups and not r[1].startswith("Z")]
-
-
 def _rows(path):
     if not path.exists():
         return []
@@ -131,7 +49,7 @@ def _rows(path):
 
 
 def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp_path):
-    router = f"tcp/{HOST_A}:7447"
+    router = f"tcp/{Star.central_ip(1)}:7447"
     common = ("--router", router, "--run", RUN)
     # As the README's several machines: credentials made on host A, an actor's handed to B.
     secrets = tmp_path / "runs" / RUN / "secrets"
@@ -140,19 +58,20 @@ def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp
     metrics = tmp_path / "runs" / RUN / "metrics.jsonl"
     stats = tmp_path / "replay-stats.json"
     procs = Procs(tmp_path)
-    with Hosts() as hosts:
+    with Star(1) as hosts:
+        a, (b,), (_, vb) = hosts.central, hosts.hosts, hosts.devices(1)
         try:
-            procs.start("router", hosts.a, "-m", "cli", "router", "--listen", router, "--run", RUN,
+            procs.start("router", a, "-m", "cli", "router", "--listen", router, "--run", RUN,
                         "--users", str(secrets / "users"))
-            procs.start("replay", hosts.a, "-m", "cli", "replay", *common, "--min-size", "300",
+            procs.start("replay", a, "-m", "cli", "replay", *common, "--min-size", "300",
                         "--credentials", str(secrets / "replay"))
-            procs.start("learner", hosts.a, "-m", "cli", "learner", *common,
+            procs.start("learner", a, "-m", "cli", "learner", *common,
                         "--runs-dir", str(tmp_path / "runs"), "--log-interval-s", "2",
                         "--credentials", str(secrets / "learner"))
-            procs.start("stats", hosts.a, "-c", STATS_WATCHER, RUN, router, str(stats),
+            procs.start("stats", a, "-c", STATS_WATCHER, RUN, router, str(stats),
                         str(secrets / "learner"))
             for i in range(2):
-                procs.start(f"actor-{i}", hosts.b, "-m", "cli", "actor", *common, "--id", f"b-{i}",
+                procs.start(f"actor-{i}", b, "-m", "cli", "actor", *common, "--id", f"b-{i}",
                             "--credentials", str(secrets / f"actor.b-{i}"))
 
             def crossed():
@@ -174,9 +93,9 @@ def test_actors_in_another_namespace_feed_the_replay_and_get_trained_weights(tmp
             per_actor = json.loads(stats.read_text())["actors"]
 
             # The link between the hosts down for 10 s: the run resumes by itself.
-            _ip("-n", hosts.b, "link", "set", hosts.vb, "down")
+            ip("-n", b, "link", "set", vb, "down")
             time.sleep(10)
-            _ip("-n", hosts.b, "link", "set", hosts.vb, "up")
+            ip("-n", b, "link", "set", vb, "up")
             restored = time.monotonic()
             now = json.loads(stats.read_text())["actors"]  # what reached the replay until now
             before = {a: now.get(a, {}).get("chunks", 0) for a in per_actor}
