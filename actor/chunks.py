@@ -1,9 +1,11 @@
 """An actor's experience on its way to the replay: chunks of steps, each published once
-the replay's rate limiter grants it (back-pressure, never dropped data)."""
+the replay's rate limiter grants it (back-pressure, never dropped data), kept until the
+replay acknowledges that it holds it, and sent again where the replay lacks it."""
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -11,7 +13,7 @@ import zenoh
 
 from proto.keys import Keys
 from proto.messages import (FRAME_H, FRAME_W, Credit, CreditRequest, TransitionChunk, WireError,
-                            decode, encode)
+                            decode, encode, pack, wire)
 from proto.transport import reliable_publisher
 
 
@@ -36,12 +38,56 @@ class _Chunk:
     def full(self) -> bool:
         return self.n == len(self.first)
 
+    def steps(self) -> int:
+        """Its env steps: the steps but reset frames."""
+        return self.n - int(self.first[:self.n].sum())
+
     def take(self, actor: str, incarnation: int, seq: int, policy_version: int) -> TransitionChunk:
         n, self.n = self.n, 0
         return TransitionChunk(actor, incarnation, seq, policy_version, self.frames[:n].copy(),
                                self.first[:n].copy(), self.actions[:n].copy(),
                                self.rewards[:n].copy(), self.terminals[:n].copy(),
                                self.epsilons[:n].copy())
+
+
+class Unacked:
+    """The chunks published that the replay has not acknowledged, oldest first, as their
+    wire maps (the frames compressed), within ``limit`` bytes: past it the oldest are given
+    up, and counted."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self._kept: deque[tuple[int, dict, int]] = deque()  # (seq, wire map, payload bytes)
+        self.bytes = 0
+        self.dropped = 0
+
+    def __len__(self) -> int:
+        return len(self._kept)
+
+    def oldest(self, next_seq: int) -> int:
+        """The oldest seq kept, ``next_seq`` when none is."""
+        return self._kept[0][0] if self._kept else next_seq
+
+    def keep(self, seq: int, chunk: dict, size: int) -> None:
+        if self.limit <= 0:
+            return  # none kept: none resent
+        self._kept.append((seq, chunk, size))
+        self.bytes += size
+        while self.bytes > self.limit:
+            self._forget_oldest()
+            self.dropped += 1
+
+    def forget_below(self, seq: int) -> None:
+        """The replay holds every chunk below ``seq``."""
+        while self._kept and self._kept[0][0] < seq:
+            self._forget_oldest()
+
+    def _forget_oldest(self) -> None:
+        self.bytes -= self._kept.popleft()[2]
+
+    def from_seq(self, seq: int) -> list[dict]:
+        """The wire maps of the chunks kept from ``seq`` on, oldest first."""
+        return [chunk for s, chunk, _ in self._kept if s >= seq]
 
 
 class InsertCredit:
@@ -54,9 +100,10 @@ class InsertCredit:
 
     RETRY_S = 0.01
 
-    def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str,
+                 incarnation: int = 0) -> None:
         self._querier = session.declare_querier(keys.credit, timeout=2.0)
-        self._actor = actor_id
+        self._actor, self.incarnation = actor_id, incarnation
         self._asked = None  # the replies to the question sent ahead
         self._waited_s = 0.0
         self._since: float | None = None
@@ -67,36 +114,41 @@ class InsertCredit:
         since = self._since
         return self._waited_s + (time.monotonic() - since if since is not None else 0.0)
 
-    def ask(self, steps: int) -> None:
-        """Send the question for a chunk of up to ``steps`` steps; the answer comes later."""
-        self._asked = self._querier.get(payload=encode(CreditRequest(self._actor, steps)))
+    def ask(self, steps: int, oldest: int = 0) -> None:
+        """Send the question for a chunk of up to ``steps`` steps, and for the seqs from
+        ``oldest`` on that the replay holds; the answer comes later."""
+        request = CreditRequest(self._actor, steps, self.incarnation, oldest)
+        self._asked = self._querier.get(payload=encode(request))
 
-    def drain(self) -> None:
-        """Wait for the answer to the question sent ahead. Puts and queries share one link
-        and one priority, in order: once the answer is back, the replay has everything
-        published before the question (closing the session earlier would drop it)."""
+    def answer(self) -> Credit | None:
+        """The replay's answer to the question sent ahead (None: no replay answered).
+        Puts and queries share one link and one priority, in order: the answer tells of
+        everything published before the question."""
         replies, self._asked = self._asked, None
-        for _ in replies or ():
-            pass
+        answer = None
+        for reply in replies or ():
+            if reply.ok is not None:
+                try:
+                    answer = decode(reply.ok.payload, Credit)
+                except WireError:
+                    pass
+        return answer
 
-    def wait(self, steps: int, stop: threading.Event) -> None:
-        """Return once the replay grants ``steps`` steps (or ``stop`` is set)."""
+    def wait(self, steps: int, oldest: Callable[[], int], stop: threading.Event,
+             heard: Callable[[Credit], None]) -> None:
+        """Return once the replay grants ``steps`` steps (or ``stop`` is set); ``heard``
+        takes each answer, ``oldest()`` the seq to ask about from."""
         self._since = time.monotonic()
         while not stop.is_set():
             if self._asked is None:
-                self.ask(steps)
-            replies, self._asked = self._asked, None
-            granted = None
-            for reply in replies:
-                if reply.ok is not None:
-                    try:
-                        granted = decode(reply.ok.payload, Credit).granted
-                    except WireError:
-                        pass
-            if granted:
-                break
+                self.ask(steps, oldest())
+            answer = self.answer()
+            if answer is not None:
+                heard(answer)
+                if answer.granted:
+                    break
             # Refused, or no replay to ask: hold the chunk (and the game) and ask again.
-            stop.wait(self.RETRY_S if granted is False else 0.5)
+            stop.wait(self.RETRY_S if answer is not None else 0.5)
         self._waited_s += time.monotonic() - self._since
         self._since = None
 
@@ -105,12 +157,15 @@ class ChunkStream:
     """One actor process's steps, published as chunks under its id, incarnation and seq.
 
     A chunk goes when it is full or when ``flush`` is called (an episode's end), once
-    ``credit`` grants it (``credit=None``: no rate limiter to ask).
+    ``credit`` grants it (``credit=None``: no rate limiter to ask, and no acknowledgement).
+    Each credit answer says which chunks the replay holds, forgotten then, and from which
+    on it lacks some (lost in transit, or in a replay's crash), sent again at once, in order,
+    before the next chunk. ``keep_bytes``: the most bytes of chunks kept until acknowledged.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str, chunk_steps: int,
                  policy_version: Callable[[], int], credit: InsertCredit | None,
-                 stop: threading.Event) -> None:
+                 stop: threading.Event, keep_bytes: int = 0) -> None:
         self._pub = reliable_publisher(session, keys.transitions(actor_id))
         self._chunk = _Chunk(chunk_steps)
         self._actor, self._steps = actor_id, chunk_steps
@@ -119,8 +174,15 @@ class ChunkStream:
         self.incarnation = time.time_ns()
         self.seq = 0
         self.sent = 0  # frames published
+        self.resent = 0  # chunks sent again
+        self.unacked = Unacked(keep_bytes if credit is not None else 0)
         if credit is not None:
-            credit.ask(chunk_steps)
+            credit.incarnation = self.incarnation
+            credit.ask(chunk_steps, self.seq)
+
+    def unsent(self) -> int:
+        """Env steps played and not yet published."""
+        return self._chunk.steps()
 
     def matching(self) -> bool:
         """Whether a subscriber (the replay) is there to receive the chunks."""
@@ -136,15 +198,36 @@ class ChunkStream:
         if not n:
             return
         if self._credit is not None:
-            self._credit.wait(n, self._stop)
-        self._pub.put(encode(self._chunk.take(self._actor, self.incarnation, self.seq, self._version())))
+            self._credit.wait(n, lambda: self.unacked.oldest(self.seq), self._stop, self._heard)
+        chunk = wire(self._chunk.take(self._actor, self.incarnation, self.seq, self._version()))
+        payload = pack(chunk)
+        self._pub.put(payload)
+        self.unacked.keep(self.seq, chunk, len(payload))
         self.seq += 1
         self.sent += n
         if self._credit is not None:
-            self._credit.ask(self._steps)
+            self._credit.ask(self._steps, self.unacked.oldest(self.seq))
 
-    def close(self) -> None:
-        """Publish what is left and wait until the replay has it all."""
+    def _heard(self, answer: Credit) -> None:
+        """Forget what the replay holds, and send again what it has not received."""
+        self.unacked.forget_below(answer.held)
+        if answer.received < self.seq:
+            for chunk in self.unacked.from_seq(answer.received):
+                self._pub.put(pack({**chunk, "resent": True}))
+                self.resent += 1
+
+    def close(self, wait_s: float = 3.0) -> None:
+        """Publish what is left and wait until the replay has it all, and up to ``wait_s``
+        until it holds it all (sending again what it lacks)."""
         self.flush()
-        if self._credit is not None:
-            self._credit.drain()
+        if self._credit is None:
+            return
+        deadline = time.monotonic() + wait_s
+        while True:
+            answer = self._credit.answer()  # to the question asked after the last put
+            if answer is not None:
+                self._heard(answer)
+            if not self.unacked or time.monotonic() >= deadline:
+                return
+            time.sleep(0.05)
+            self._credit.ask(1, self.unacked.oldest(self.seq))

@@ -129,13 +129,14 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
              policy.version)
 
     chunks = ChunkStream(session, keys, actor_id, settings.chunk_steps, lambda: policy.version,
-                         credit, stop)
+                         credit, stop, settings.unacked_mb << 20)
     env_steps = episodes = 0
 
     def status() -> bytes:
         return encode(ActorStatus(actor_id, chunks.incarnation, env_steps + rounds.steps, episodes,
                                   policy.version, policy.epsilon, policy.rejections.snapshot(),
-                                  credit.waited_s))
+                                  credit.waited_s, chunks.unsent(), len(chunks.unacked),
+                                  chunks.unacked.dropped))
 
     def heartbeat() -> None:
         # Its own thread: the status goes on while the actor waits for the rate limiter.
@@ -185,8 +186,8 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
             obs, info = env.reset()
             chunks.add(obs[-1], 1, 0, 0.0, 0, policy.epsilon)
     beat.join()
-    status_pub.put(status())
     chunks.close()
+    status_pub.put(status())  # after the tail went: nothing unsent
     token.undeclare()
     log.info("actor %s stopping after %d steps, %d episodes, %.1f s waiting for the replay",
              actor_id, env_steps, episodes, credit.waited_s)

@@ -29,6 +29,8 @@ class ActorSettings:
     """The dueling network (as the learner's): weights of any other architecture are refused; must match the learner's."""
     chunk_steps: Annotated[int, Range(1, MAX_CHUNK_STEPS)] = 32
     """Steps per published chunk (an episode's end flushes the chunk early)."""
+    unacked_mb: Annotated[int, NON_NEGATIVE] = 64
+    """MB of published chunks (their frames compressed, a few KB each) kept until the replay acknowledges that it holds them, to send again after a replay's or router's restart; past it the oldest are given up, and counted (0: keep none, send none again)."""
     epsilon: Annotated[float, FRACTION] = 0.1
     """Epsilon used until the learner's first progress message arrives."""
     max_steps: Annotated[int, NON_NEGATIVE] = 0

@@ -17,26 +17,31 @@ log = logging.getLogger("learner")
 
 
 class _ActorCount:
-    """An actor id's env steps across its incarnations (its process restarts)."""
+    """An actor id's env steps across its incarnations (its process restarts), and those
+    its ended incarnations had not yet published (their unsent tails, lost)."""
 
-    def __init__(self, incarnation: int = -1, earlier: int = 0, last: int = 0) -> None:
+    def __init__(self, incarnation: int = -1, earlier: int = 0, last: int = 0,
+                 unsent_lost: int = 0, unsent: int = 0) -> None:
         self.incarnation = incarnation
         self.earlier = earlier  # steps of the id's earlier incarnations
         self.last = last  # steps reported by its current incarnation
+        self.unsent_lost = unsent_lost  # steps the earlier ones played and never published
+        self.unsent = unsent  # steps of the current one not yet published, as last reported
 
-    def report(self, incarnation: int, env_steps: int) -> None:
+    def report(self, incarnation: int, env_steps: int, unsent: int = 0) -> None:
         if incarnation < self.incarnation:
             return  # a departed process's last status, arriving late
         if incarnation > self.incarnation:
             self.earlier, self.incarnation = self.earlier + self.last, incarnation
-        self.last = env_steps
+            self.unsent_lost += self.unsent
+        self.last, self.unsent = env_steps, unsent
 
     @property
     def total(self) -> int:
         return self.earlier + self.last
 
     def carried(self) -> list[int]:
-        return [self.incarnation, self.earlier, self.last]
+        return [self.incarnation, self.earlier, self.last, self.unsent_lost, self.unsent]
 
 
 class _ReplayCounters:
@@ -117,7 +122,8 @@ class FleetCounters:
 
     def _on_status(self, msg: ActorStatus, _where: str) -> None:
         with self._lock:
-            self.counts.setdefault(msg.actor, _ActorCount()).report(msg.incarnation, msg.env_steps)
+            self.counts.setdefault(msg.actor, _ActorCount()).report(msg.incarnation, msg.env_steps,
+                                                                    msg.unsent)
             self.statuses[msg.actor] = msg
 
     def _on_episode(self, msg: Episode, _where: str) -> None:
@@ -216,6 +222,10 @@ class FleetCounters:
                 "replay_restarts": self.replay_counters.restarts,
                 "replay_lost_chunks": streams.get("lost", 0),
                 "replay_duplicated_chunks": streams.get("duplicated", 0),
+                "replay_resent_chunks": streams.get("resent", 0),
+                "replay_recovered_chunks": streams.get("recovered", 0),
+                "replay_log_torn": replay.log.get("torn", 0) if replay else 0,
+                "actor_unsent_lost_steps": sum(c.unsent_lost for c in self.counts.values()),
                 "replay_late_chunks": streams.get("out_of_order", 0),
                 "actor_restarts": streams.get("restarts", 0),
                 "replay_rejected": dict(replay.rejected) if replay else {},

@@ -78,7 +78,7 @@ class MetricsLog:
             "%.0fs window%s | env %s steps/s (%d total) | replay in %s/s size %d | "
             "updates %s/s (%d, waiting for batches %s%%) | samples %s/s (%s per insert) | "
             "episodes %d score mean10 %s max %d | eps %.4f | loss %s | weights v%d lag %s | "
-            "actors %d | chunks lost %d dup %d late %d | transitions lost %d",
+            "actors %d | chunks lost %d dup %d resent %d late %d | transitions lost %d",
             window, " (partial: no baseline yet)" if row["partial"] else "",
             _fmt(row["env_steps_per_s"]), row["env_steps"], _fmt(row["transitions_per_s"]),
             row["replay_size"], _fmt(row["updates_per_s"]), row["updates"],
@@ -86,8 +86,8 @@ class MetricsLog:
             _fmt(row["samples_per_s"]), _fmt(row["samples_per_insert"], 2), row["episodes"],
             _fmt(row["score_mean10"]), row["score_max"], row["epsilon"], _fmt(row["loss"], 5),
             row["weights_version"], _fmt(row["policy_lag"], 0), row["actors_alive"],
-            row["replay_lost_chunks"], row["replay_duplicated_chunks"], row["replay_late_chunks"],
-            row["replay_lost_transitions"])
+            row["replay_lost_chunks"], row["replay_duplicated_chunks"],
+            row["replay_resent_chunks"], row["replay_late_chunks"], row["replay_lost_transitions"])
         return row
 
     def _scalars(self, row: dict) -> None:

@@ -5,6 +5,7 @@
 """
 from __future__ import annotations
 
+import json
 import re
 import sys
 from pathlib import Path
@@ -18,7 +19,8 @@ BLOCK = re.compile(r"(<!-- fields:(\w+) -->\n).*?(<!-- /fields -->)", re.S)
 def _older(kind) -> str:
     """What a receiver makes of the earlier versions it still accepts."""
     return "".join(f" (version {v} is still accepted, read as " +
-                   ", ".join(f"`{k}` `{x}`" for k, x in values.items()) + ")"
+                   ", ".join(f"`{k}` `{x if isinstance(x, str) else json.dumps(x)}`"
+                             for k, x in values.items()) + ")"
                    for v, values in sorted(kind.OLDER.items()))
 
 

@@ -47,7 +47,7 @@ def _steps(lo: int, hi: int, of: str, doc: str) -> Field:
 FRAME_CODEC = "zstd"
 """The codec this side writes a chunk's frames in (proto/README.md, "Frame codec")."""
 
-TransitionChunk = build("TransitionChunk", "chunk", 3, MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4 * KB,
+TransitionChunk = build("TransitionChunk", "chunk", 4, MAX_CHUNK_STEPS * (FRAME_BYTES + 16) + 4 * KB,
         "Consecutive steps of one actor; each 80x80 frame crosses the wire once, compressed.", [
     ACTOR,
     Field("incarnation", Int(), "the actor process's life: chosen at process start, larger "
@@ -66,7 +66,10 @@ TransitionChunk = build("TransitionChunk", "chunk", 3, MAX_CHUNK_STEPS * (FRAME_
     Field("rewards", Array("<f4", ("n",)), "+0.1 alive, -1 crash"),
     Field("terminals", Array("u1", ("n",), 0, 1), "1 if the game ended (crash) at this step"),
     Field("epsilons", Array("<f4", ("n",), 0.0, 1.0), "the epsilon that chose each action"),
-], {"__len__": lambda self: len(self.first)}, older={2: {"codec": "raw"}})
+    Field("resent", Bool(), "sent again: the replay had not acknowledged it (\"Resending\" "
+          "below)", False),
+], {"__len__": lambda self: len(self.first)},
+   older={2: {"codec": "raw", "resent": False}, 3: {"resent": False}})
 
 Episode = build("Episode", "episode", 2, SMALL_BYTES,
         "One finished episode of one actor.", [
@@ -81,7 +84,7 @@ Episode = build("Episode", "episode", 2, SMALL_BYTES,
           "when truncated", ""),
 ])
 
-ActorStatus = build("ActorStatus", "actor_status", 2, SMALL_BYTES,
+ActorStatus = build("ActorStatus", "actor_status", 3, SMALL_BYTES,
         "An actor's cumulative counters, published about once a second.", [
     ACTOR,
     Field("incarnation", Int(), "as in its chunks; the counters start again with each"),
@@ -92,7 +95,13 @@ ActorStatus = build("ActorStatus", "actor_status", 2, SMALL_BYTES,
     Field("epsilon", EPSILON, "the epsilon it acts with"),
     Field("rejected", Counts(), "payloads the actor refused, per reason", {}),
     Field("waited_s", Float(0.0), "seconds held by the rate limiter", 0.0),
-])
+    Field("unsent", Int(), "steps played (in `env_steps`) not yet published: the chunk being "
+          "filled, or waiting for credit", 0),
+    Field("unacked", Int(), "chunks published that the replay has not yet acknowledged, kept "
+          "to be resent", 0),
+    Field("dropped", Int(), "chunks given up unacknowledged: the oldest, past the actor's "
+          "memory limit for them", 0),
+], older={2: {"unsent": 0, "unacked": 0, "dropped": 0}})
 
 Progress = build("Progress", "progress", 1, SMALL_BYTES,
         "The learner's schedule for actors: epsilon to act with and the newest weights.", [
@@ -172,18 +181,28 @@ PriorityUpdate = build("PriorityUpdate", "priorities", 1, MAX_BATCH * 12 + KB,
     Field("priorities", Array("<f4", ("n",), 0.0), "the learner sends the absolute TD error + 0.001"),
 ])
 
-CreditRequest = build("CreditRequest", "credit_request", 1, SMALL_BYTES,
-        "An actor asks the replay's rate limiter whether it may insert ``steps`` more.", [
+CreditRequest = build("CreditRequest", "credit_request", 2, SMALL_BYTES,
+        "An actor asks the replay's rate limiter whether it may insert ``steps`` more, and "
+        "which of its chunks the replay holds.", [
     ACTOR,
     Field("steps", Int(1, MAX_CHUNK_STEPS), "the most steps the next chunk will hold"),
-])
+    Field("incarnation", Int(), "the incarnation of the actor's chunks; 0: no acknowledgement "
+          "wanted (the reply is a `credit` of version 1)", 0),
+    Field("oldest", Int(), "the oldest `seq` the actor still keeps to resend (its next `seq` "
+          "when it keeps none)", 0),
+], older={1: {"incarnation": 0, "oldest": 0}})
 
-Credit = build("Credit", "credit", 1, SMALL_BYTES,
-        "The rate limiter's answer.", [
+Credit = build("Credit", "credit", 2, SMALL_BYTES,
+        "The rate limiter's answer, and the replay's acknowledgement of the asker's chunks.", [
     Field("granted", Bool(), "insert now, or wait and ask again"),
-])
+    Field("received", Int(), "the first `seq` from the request's `oldest` on that the replay "
+          "has not received: the actor resends its chunks from there", 0),
+    Field("held", Int(), "the first `seq` from `oldest` on that the replay does not hold for "
+          "good (in its log, flushed, or its snapshot): the actor forgets every chunk below it",
+          0),
+], older={1: {"received": 0, "held": 0}})
 
-ReplayStats = build("ReplayStats", "replay_stats", 3, STATS_BYTES,
+ReplayStats = build("ReplayStats", "replay_stats", 4, STATS_BYTES,
         "The replay's cumulative counters, published about once a second.", [
     Field("size", Int(), "transitions that can be sampled"),
     Field("capacity", Int(), "transitions it keeps at most"),
@@ -192,19 +211,21 @@ ReplayStats = build("ReplayStats", "replay_stats", 3, STATS_BYTES,
     Field("sampled", Int(), "transitions handed out in batches in the run (likewise)"),
     Field("rejected", Counts(), "payloads refused, per reason", {}),
     Field("actors", Counts(nested=True), "per actor id seen in the last 60 s: `chunks`, "
-          "`lost`, `duplicated`, `out_of_order`, `restarts` (new incarnations after the "
-          "first), `policy_version`, `incarnation`, `last_seq`", {}),
+          "`lost`, `duplicated`, `resent`, `recovered`, `out_of_order`, `restarts` (new "
+          "incarnations after the first), `policy_version`, `incarnation`, `last_seq`", {}),
     Field("rate_limited", Counts(), "`sample`, `insert`: requests told to wait", {}),
     Field("priorities_updated", Int(), "transitions whose priority the learner set", 0),
-    Field("streams", Counts(), "`chunks`, `lost`, `duplicated`, `out_of_order`, `restarts` "
-          "summed over every actor id ever seen", {}),
+    Field("streams", Counts(), "`chunks`, `lost`, `duplicated`, `resent`, `recovered`, "
+          "`out_of_order`, `restarts` summed over every actor id ever seen", {}),
     Field("incarnation", Int(), "the replay process's life: its start time in ns since the "
           "Unix epoch, larger than every earlier one; a new one means a restart: what the "
           "previous one had accepted beyond the new one's `inserted_at_start` is lost", 0),
     Field("inserted_at_start", Int(), "`inserted` when this incarnation started (its "
           "snapshot's count, 0 without one)", 0),
     Field("sampled_at_start", Int(), "`sampled` when this incarnation started", 0),
-])
+    Field("log", Counts(), "its chunk log: `chunks` read back from it at start, `torn` torn "
+          "records dropped then, `bytes` its size now", {}),
+], older={3: {"log": {}}})
 
 
 def _tensors_checksum(tensors: dict) -> int:
@@ -293,14 +314,29 @@ def _binary_bytes(value) -> int:
     return 0
 
 
-def encode(msg) -> bytes:
-    """The msgpack bytes of a message."""
-    wire = {"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}
+def wire(msg, version: int | None = None) -> dict:
+    """A message as the map its payload holds; ``version``: an older one of its type, for a
+    receiver that reads only that (the fields that version lacks left out)."""
+    d = {"t": msg.TYPE, "v": msg.VERSION, **to_wire(msg)}
+    if version is not None and version != msg.VERSION:
+        for name in msg.OLDER[version]:
+            del d[name]
+        d["v"] = version
+    return d
+
+
+def encode(msg, version: int | None = None) -> bytes:
+    """The msgpack bytes of a message (``wire``'s map)."""
+    return pack(wire(msg, version))
+
+
+def pack(d: dict) -> bytes:
+    """The msgpack bytes of a message's map ``d``."""
     # msgpack grows its buffer by doubling: a 2.9 MB batch passed 4 MB, where glibc maps a
     # buffer (proto/transport.py) instead of reusing heap, and faulted in all of its pages
     # again for every batch (2.8 ms instead of 0.3 on a 2-core VM). Sized at the outset, the
     # buffer is allocated once, at the message's size.
-    return msgpack.Packer(use_bin_type=True, buf_size=_binary_bytes(wire) + 4096).pack(wire)
+    return msgpack.Packer(use_bin_type=True, buf_size=_binary_bytes(d) + 4096).pack(d)
 
 
 def decode(payload, kind):

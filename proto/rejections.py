@@ -41,16 +41,20 @@ class Rejections:
             return dict(self.counts)
 
 
-def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
-    """A Zenoh sample callback that decodes ``kind`` and never lets an exception out.
+def defended(kind, handle: Callable, rejections: Rejections, with_payload: bool = False) -> Callable:
+    """A Zenoh sample callback that decodes ``kind`` and never lets an exception out;
+    ``with_payload``: the handler gets the payload's bytes too, ``handle(msg, where, payload)``.
 
     A message with an ``actor`` field must arrive on that actor's own key (its last part).
     """
 
     def callback(sample: zenoh.Sample) -> None:
         where = str(sample.key_expr)
+        payload = sample.payload
         try:
-            msg = decode(sample.payload, kind)
+            if with_payload and len(payload) <= kind.MAX_BYTES:  # decode copies no larger one
+                payload = payload.to_bytes()
+            msg = decode(payload, kind)
             if getattr(msg, "actor", None) not in (None, where.rsplit("/", 1)[-1]):
                 raise WireError("wrong_actor", f"{msg.actor!r} on {where}")
         except WireError as exc:
@@ -63,7 +67,10 @@ def defended(kind, handle: Callable, rejections: Rejections) -> Callable:
                 release_free_memory(now=True)
             return
         try:
-            handle(msg, where)
+            if with_payload:
+                handle(msg, where, payload)
+            else:
+                handle(msg, where)
         except Exception:  # a bug in a handler must not kill the subscriber thread
             rejections.add("handler_error", where)
             log.exception("handler for %s failed", where)

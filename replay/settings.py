@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated
 
-from proto.bounds import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE
+from proto.bounds import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Range
 from proto.runs import ResumeMode
 from proto.transport import DEFAULT_ROUTER, SHM_MB
 
@@ -33,8 +33,12 @@ class ReplaySettings:
     """Priority exponent of prioritized sampling (0: uniform)."""
     snapshot_interval_s: Annotated[float, NON_NEGATIVE] = 600.0
     """Seconds between two snapshots to disk (one is also written on SIGTERM; 0: never)."""
+    log_flush_s: Annotated[float, Range(0.0, 1.0)] = 0.25
+    """Seconds between two writes (and fsyncs) of runs/<run>/replay/chunks.log, the log of every chunk stored since the last snapshot; a chunk is acknowledged to its actor once written (0: no log: acknowledged once stored, and a crash loses what came since the snapshot; no log either without snapshots)."""
+    log_max_mb: Annotated[int, AT_LEAST_ONE] = 256
+    """MB the chunk log may hold: past it a snapshot is written, which empties it."""
     resume: ResumeMode = "no"
-    """Reload runs/<run>/replay/replay.npz at start: no, yes, or auto (where a snapshot is there)."""
+    """Reload runs/<run>/replay/replay.npz, and the chunks of chunks.log after it, at start: no, yes, or auto (where either is there)."""
     seed: int = 0
     """Seed of the sampler."""
     stats_interval_s: Annotated[float, POSITIVE] = 1.0

@@ -106,12 +106,14 @@ class FrameRing:
 
     def add(self, actor: str, frames: np.ndarray, first: np.ndarray, actions: np.ndarray,
             rewards: np.ndarray, terminals: np.ndarray, epsilons: np.ndarray,
-            continues: bool = True) -> Written:
+            continues: bool = True, newest: bool = True) -> Written:
         """Store one chunk of ``actor``'s steps; return what it wrote and freed.
 
         ``continues=False`` says steps were lost since the actor's previous chunk, so its
-        first frame does not follow the previous one. A chunk longer than the ring keeps
-        only its newest steps, as if the older ones were lost.
+        first frame does not follow the previous one. ``newest=False`` (a chunk that came
+        late, with ``continues=False``): the actor's next chunk follows its frames stored
+        before this one. A chunk longer than the ring keeps only its newest steps, as if
+        the older ones were lost.
         """
         n = len(first)
         if not (len(frames) == len(actions) == len(rewards) == len(terminals)
@@ -165,7 +167,8 @@ class FrameRing:
         if preds:
             self._next[np.asarray(preds) % slots] = succs
         self._next_wid = base + n
-        self._last[actor] = base + n - 1
+        if newest:
+            self._last[actor] = base + n - 1
         self._held += len(succs)
         freed_after = self._evict_excess()
         self._size = None

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_a_real_actors_chunks_reach_the_replay_compressed(router_endpoint, tmp_path):
-    """Each chunk is version 3 with its frames as one zstd frame, all of them together at
+    """Each chunk is version 4 with its frames as one zstd frame, all of them together at
     most a twentieth of their raw bytes; the replay decodes and stores each (counted among
     its streams' chunks) and rejects none."""
     run, keys = "achunks", Keys("achunks")
@@ -38,7 +38,7 @@ def test_a_real_actors_chunks_reach_the_replay_compressed(router_endpoint, tmp_p
                 proc.send_signal(signal.SIGTERM)
             proc.communicate(timeout=30)
     assert actor.returncode == 0
-    assert {(w["v"], w["codec"]) for w in wires} == {(3, "zstd")}
+    assert {(w["v"], w["codec"]) for w in wires} == {(4, "zstd")}
     raw = sum(w["n"] * FRAME_BYTES for w in wires)
     assert sum(len(w["frames"]) for w in wires) <= raw / 20
     assert stats[-1].rejected == {} and stats[-1].inserted > 0

@@ -161,17 +161,18 @@ def test_each_value_is_checked_against_its_domain(change, reason):
 
 
 def test_frames_cross_as_one_zstd_frame_and_the_raw_forms_are_still_accepted():
-    """v3 writes zstd; a v3 chunk in `raw`, and a v2 chunk (raw, without `codec`), decode to
-    the same message."""
+    """v4 writes zstd; a v4 chunk in `raw`, a v3 one (without `resent`) and a v2 chunk (raw,
+    without `codec`), decode to the same message."""
     import msgpack
     import zstandard
 
     chunk = m.decode(sample_payload(m.TransitionChunk), m.TransitionChunk)
     wire = msgpack.unpackb(m.encode(chunk))
-    assert (wire["v"], wire["codec"]) == (3, "zstd")
+    assert (wire["v"], wire["codec"], wire["resent"]) == (4, "zstd", False)
     assert zstandard.ZstdDecompressor().decompress(wire["frames"]) == chunk.frames.tobytes()
     raw = chunk.frames.tobytes()
-    for change in ({"codec": "raw", "frames": raw}, {"v": 2, "frames": raw},
+    for change in ({"codec": "raw", "frames": raw}, {"v": 3, "resent": "ignored"},
+                   {"v": 2, "frames": raw},
                    {"v": 2, "codec": "zstd", "frames": raw}):  # v2 knows no codec: raw
         back = m.decode(_chunk_fields(**change), m.TransitionChunk)
         assert all(_same(getattr(chunk, f), getattr(back, f)) for f in chunk.__dataclass_fields__)

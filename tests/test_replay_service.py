@@ -12,21 +12,21 @@ from proto.transport import open_client
 from replay.rate_limiter import SampleToInsertRatio
 from replay.server import Replay
 from replay.settings import ReplaySettings
-from replay.streams import ActorStream
+from replay.streams import ActorStream, Take
 from synthetic import SyntheticActor
 
 
 def test_sequence_accounting():
     s = ActorStream()
-    assert s.accept(7, 0) is False  # the first chunk starts a stream: nothing to continue
-    assert s.accept(7, 1) is True
-    assert s.accept(7, 4) is False  # 2 and 3 lost
+    assert s.accept(7, 0) is Take.STARTS  # the first chunk starts a stream: nothing to continue
+    assert s.accept(7, 1) is Take.CONTINUES
+    assert s.accept(7, 4) is Take.STARTS  # 2 and 3 lost
     assert s.lost == 2
-    assert s.accept(7, 3) is None  # came late: no longer lost, counted out of order
+    assert s.accept(7, 3) is Take.FILLS  # came late: no longer lost, counted out of order
     assert (s.lost, s.out_of_order, s.duplicated) == (1, 1, 0)
-    assert s.accept(7, 4) is None and s.accept(7, 1) is None
+    assert s.accept(7, 4) is Take.DROP and s.accept(7, 1) is Take.DROP
     assert s.duplicated == 2
-    assert s.accept(7, 5) is True
+    assert s.accept(7, 5) is Take.CONTINUES
 
 
 def test_a_restarted_actor_is_a_new_stream_not_a_duplicate():
@@ -34,12 +34,12 @@ def test_a_restarted_actor_is_a_new_stream_not_a_duplicate():
     for seq in range(10):
         s.accept(100, seq)
     # The same id, restarted: its seq starts again at 0, and every chunk is stored.
-    assert s.accept(200, 0) is False  # stored, but not a continuation of the old stream
-    assert all(s.accept(200, seq) is True for seq in range(1, 10))
+    assert s.accept(200, 0) is Take.STARTS  # stored, but not a continuation of the old stream
+    assert all(s.accept(200, seq) is Take.CONTINUES for seq in range(1, 10))
     assert (s.chunks, s.duplicated, s.lost, s.restarts) == (20, 0, 0, 1)
-    assert s.accept(100, 10) is None  # the old process's chunk, arriving late
+    assert s.accept(100, 10) is Take.DROP  # the old process's chunk, arriving late
     assert s.out_of_order == 1
-    assert s.accept(300, 2) is False  # a new life whose first two chunks never arrived
+    assert s.accept(300, 2) is Take.STARTS  # a new life whose first two chunks never arrived
     assert (s.lost, s.restarts) == (2, 2)
 
 
