@@ -11,7 +11,7 @@ import numpy as np
 import zenoh
 
 from proto.architecture import WeightsMismatch, architecture_id, arrays, initial_parameters
-from proto.keys import Keys
+from proto.keys import Keys, shard_of
 from proto.messages import (ActorStatus, Episode, EvalRequest, Progress, WireError, Weights, decode,
                             encode)
 from proto.heap import release_free_memory, tune_heap
@@ -97,7 +97,7 @@ def follow_learner(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) ->
 def run(settings: ActorSettings, stop: threading.Event) -> None:
     tune_heap()
     actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
-    keys = Keys(settings.run)
+    keys = Keys(settings.run, shard_of(actor_id, settings.replay_shards))
     seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)
     policy = EpsilonGreedy(settings.n_actions, settings.epsilon, np.random.default_rng(seed),
                            settings.dueling)
@@ -125,8 +125,8 @@ def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: Ch
     token = session.liveliness().declare_token(keys.alive("actor", actor_id))
     _fetch_latest(session, keys, policy)
     policy.refresh()
-    log.info("actor %s up: run %s, %s weights v%d", actor_id, settings.run, policy.arch,
-             policy.version)
+    log.info("actor %s up: run %s, replay shard %d of %d, %s weights v%d", actor_id,
+             settings.run, keys.shard, settings.replay_shards, policy.arch, policy.version)
 
     chunks = ChunkStream(session, keys, actor_id, settings.chunk_steps, lambda: policy.version,
                          credit, stop, settings.unacked_mb << 20)

@@ -27,6 +27,8 @@ class ActorSettings:
     """2 (noop, jump) or 3 (noop, jump, duck); must match the learner's."""
     dueling: bool = True
     """The dueling network (as the learner's): weights of any other architecture are refused; must match the learner's."""
+    replay_shards: Annotated[int, AT_LEAST_ONE] = 1
+    """Shards the run's replay is split into: this actor's chunks go to the one its id falls to (proto/README.md, "Replay shards")."""
     chunk_steps: Annotated[int, Range(1, MAX_CHUNK_STEPS)] = 32
     """Steps per published chunk (an episode's end flushes the chunk early)."""
     unacked_mb: Annotated[int, NON_NEGATIVE] = 64

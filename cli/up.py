@@ -45,6 +45,8 @@ ROOT = Path(__file__).resolve().parent.parent
 class UpSettings:
     actors: Annotated[int, AT_LEAST_ONE] = 1
     """Actor processes (each runs one headless Chromium, about one core)."""
+    replay_shards: Annotated[int, AT_LEAST_ONE] = 1
+    """Replay processes, each a shard of the replay with its own storage (--capacity each), rate limiter and snapshot; each actor's chunks go to one, fixed by its id."""
     run: str = ""
     """Run id shared by every service, logs and checkpoints (default: <algo>-<date>-<time>)."""
     router: str = DEFAULT_ROUTER
@@ -63,7 +65,7 @@ class UpSettings:
 
 # Fields dino up sets for every service itself, from its own flags.
 OWN = ("router", "run", "runs_dir", "resume", "seed", "id", "listen", "auth", "users",
-       "credentials")
+       "credentials", "shard", "shards", "replay_shards")
 MANAGED = ("replay", "learner", "actor")  # the router's settings are all dino up's own
 
 
@@ -115,21 +117,29 @@ def up_settings(args: argparse.Namespace, parser: argparse.ArgumentParser):
     def credentials(user: str) -> str:
         return str(secrets / user) if up.auth == "on" else ""
 
+    shards = up.replay_shards
     services = {
         "router": SERVICES["router"].settings(listen=up.router, run=run, auth=up.auth,
                                               users=str(secrets / USERS)),
-        "replay": SERVICES["replay"].settings(**chosen["replay"], router=up.router, run=run,
-                                              runs_dir=up.runs_dir, resume=up.resume,
-                                              seed=up.seed, credentials=credentials("replay")),
+        **{replay_name(i, shards): SERVICES["replay"].settings(
+            **chosen["replay"], router=up.router, run=run, runs_dir=up.runs_dir,
+            resume=up.resume, seed=up.seed + i, shard=i, shards=shards,
+            credentials=credentials("replay")) for i in range(shards)},
         "learner": SERVICES["learner"].settings(**chosen["learner"], router=up.router, run=run,
                                                 runs_dir=up.runs_dir, resume=up.resume,
-                                                seed=up.seed, credentials=credentials("learner")),
+                                                seed=up.seed, replay_shards=shards,
+                                                credentials=credentials("learner")),
     }
     for i in range(up.actors):
         services[f"actor-{i}"] = SERVICES["actor"].settings(
             **chosen["actor"], router=up.router, run=run, id=f"actor-{i}", seed=1000 * up.seed + i,
-            credentials=credentials(actor_user(f"actor-{i}")))
+            replay_shards=shards, credentials=credentials(actor_user(f"actor-{i}")))
     return up, services
+
+
+def replay_name(shard: int, shards: int) -> str:
+    """The service name of a replay shard: ``replay`` alone, ``replay-<shard>`` among several."""
+    return "replay" if shards == 1 else f"replay-{shard}"
 
 
 def _record_run(up: UpSettings, services: dict, argv: list[str], preset: str) -> None:
@@ -146,8 +156,10 @@ def _record_run(up: UpSettings, services: dict, argv: list[str], preset: str) ->
         "machine": {"hostname": platform.node(), "cpu": _cpu_model(), "cores": os.cpu_count(),
                     "python": platform.python_version()},
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "settings": {name: dataclasses.asdict(s) for name, s in services.items()
-                     if name in ("replay", "learner", "actor-0")},
+        # A sharded replay's are shard 0's (the others differ in shard and seed).
+        "settings": {name.removesuffix("-0") if name == "replay-0" else name: dataclasses.asdict(s)
+                     for name, s in services.items()
+                     if name in ("replay", "replay-0", "learner", "actor-0")},
     })
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(record, indent=1))
@@ -265,8 +277,9 @@ def run_up(up: UpSettings, services: dict, stop: threading.Event, argv: list[str
     children = [Child(name, name.split("-")[0], s) for name, s in services.items()]
     for child in children:
         child.start()
-    log.info("run %s: router on %s, replay, learner (%s), %d actor(s); Ctrl-C stops all",
-             up.run, up.router, services["learner"].algo, up.actors)
+    log.info("run %s: router on %s, replay%s, learner (%s), %d actor(s); Ctrl-C stops all",
+             up.run, up.router, f" in {up.replay_shards} shards" if up.replay_shards > 1 else "",
+             services["learner"].algo, up.actors)
     deadline = time.monotonic() + up.duration_s if up.duration_s > 0 else None
     rc = 0
     try:

@@ -6,6 +6,7 @@ import logging
 import threading
 import time
 from collections import Counter, deque
+from typing import NamedTuple
 
 import zenoh
 
@@ -89,6 +90,37 @@ class _ReplayCounters:
                 "incarnation": self.incarnation, "last": list(self.last) if self.last else None}
 
 
+SHARD_FRESH_S = 3.0  # a shard unheard for this long (stats come at 1 Hz) is taken as down
+
+
+@dataclasses.dataclass
+class _Shard:
+    counters: "_ReplayCounters"
+    stats: ReplayStats | None = None
+    heard: float = 0.0  # time.monotonic() of its newest stats
+
+
+class _Totals(NamedTuple):
+    inserted: int
+    sampled: int
+    lost: int
+    restarts: int
+
+
+def _merged(stats: list[ReplayStats]) -> ReplayStats:
+    """Shards' stats as one: numbers summed, counts summed per key, each shard's actors."""
+    values = {}
+    for f in dataclasses.fields(ReplayStats):
+        parts = [getattr(m, f.name) for m in stats]
+        if f.name == "actors":  # an actor's chunks go to one shard
+            values[f.name] = {a: v for p in parts for a, v in p.items()}
+        elif isinstance(parts[0], dict):
+            values[f.name] = dict(sum(map(Counter, parts), Counter()))
+        else:
+            values[f.name] = sum(parts)
+    return ReplayStats(**values)
+
+
 class FleetCounters:
     """Counters of the fleet as the learner hears it: actor statuses, episodes, replay stats,
     liveness; a checkpoint keeps them (``carried``) under ``"fleet"``."""
@@ -106,16 +138,40 @@ class FleetCounters:
         self.score_max = carried.get("score_max", 0)
         self.recent_scores: deque[int] = deque(carried.get("recent_scores", []), maxlen=10)
         self.new_episodes: list[dict] = []  # not yet written to episodes.jsonl
-        self.replay: ReplayStats | None = None
-        self.replay_counters = _ReplayCounters(carried.get("replay"))
+        # Per replay shard: its newest stats, its counters across its restarts, when heard.
+        self.shards: dict[int, _Shard] = {int(i): _Shard(_ReplayCounters(c)) for i, c in
+                                          carried.get("replays", {}).items()}
+        if "replay" in carried:  # a checkpoint of before the shards: shard 0's
+            self.shards[0] = _Shard(_ReplayCounters(carried["replay"]))
         self._lock = threading.Lock()
+
+    @property
+    def replay(self) -> ReplayStats | None:
+        """Every shard's newest stats as one (sizes and counters summed, actors joined);
+        None until one is heard. The caller holds the lock."""
+        heard = [sh.stats for _, sh in sorted(self.shards.items()) if sh.stats is not None]
+        return _merged(heard) if heard else None
+
+    @property
+    def replay_counters(self) -> "_Totals":
+        """Every shard's counters, summed. The caller holds the lock."""
+        return _Totals(*(sum(getattr(sh.counters, f) for sh in self.shards.values())
+                         for f in _Totals._fields))
+
+    def shard_sizes(self, fresh_s: float = SHARD_FRESH_S) -> dict[int, int]:
+        """The size of each shard heard from in the last ``fresh_s`` seconds: those that
+        answer, for the learner to draw from."""
+        now = time.monotonic()
+        with self._lock:
+            return {i: sh.stats.size for i, sh in self.shards.items()
+                    if sh.stats is not None and now - sh.heard <= fresh_s}
 
     def attach(self, session: zenoh.Session, keys: Keys) -> None:
         session.declare_subscriber(keys.all_actor_status,
                                    defended(ActorStatus, self._on_status, self.rejections))
         session.declare_subscriber(keys.all_episodes,
                                    defended(Episode, self._on_episode, self.rejections))
-        session.declare_subscriber(keys.replay_stats,
+        session.declare_subscriber(keys.of_shard(None).replay_stats,
                                    defended(ReplayStats, self._on_replay, self.rejections))
         session.liveliness().declare_subscriber(keys.all_alive("actor"), self._on_token,
                                                 history=True)
@@ -135,17 +191,22 @@ class FleetCounters:
                 "time": round(time.time(), 3), "env_steps": self._env_steps(),
                 **dataclasses.asdict(msg)})
 
-    def _on_replay(self, msg: ReplayStats, _where: str) -> None:
+    def _on_replay(self, msg: ReplayStats, where: str) -> None:
+        shard = where.rsplit("/", 2)[-2]  # dino/<run>/replay/<shard>/stats
+        if not shard.isdigit():
+            self.rejections.add("bad_field_value", f"{where}: no shard index")
+            return
         with self._lock:
-            lost_before = self.replay_counters.lost
-            restarted = self.replay_counters.update(msg)
+            sh = self.shards.setdefault(int(shard), _Shard(_ReplayCounters()))
+            lost_before = sh.counters.lost
+            restarted = sh.counters.update(msg)
             if restarted is None:
                 return
             if restarted:
-                log.warning("the replay restarted with %d transitions: %d accepted since its "
-                            "last snapshot are lost (%d in this run)", msg.size,
-                            self.replay_counters.lost - lost_before, self.replay_counters.lost)
-            self.replay = msg
+                log.warning("replay shard %s restarted with %d transitions: %d accepted since "
+                            "its last snapshot are lost (%d in this run)", shard, msg.size,
+                            sh.counters.lost - lost_before, self.replay_counters.lost)
+            sh.stats, sh.heard = msg, time.monotonic()
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         actor = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -201,9 +262,10 @@ class FleetCounters:
             return {"actors": {a: c.carried() for a, c in self.counts.items()},
                     "episodes": self.episodes, "score_max": self.score_max,
                     "recent_scores": list(self.recent_scores),
-                    "replay": self.replay_counters.carried()}
+                    "replays": {str(i): sh.counters.carried() for i, sh in self.shards.items()}}
 
     def snapshot(self, weights_version: int) -> dict:
+        now = time.monotonic()
         with self._lock:
             replay = self.replay
             scores = list(self.recent_scores)
@@ -217,6 +279,12 @@ class FleetCounters:
                 "replay_heard": replay is not None,
                 "transitions": self.replay_counters.inserted,
                 "replay_size": replay.size if replay else 0,
+                "replay_shards": {str(i): {"size": sh.stats.size if sh.stats else 0,
+                                           "inserted": sh.counters.inserted,
+                                           "sampled": sh.counters.sampled,
+                                           "answering": sh.stats is not None and
+                                           now - sh.heard <= SHARD_FRESH_S}
+                                  for i, sh in sorted(self.shards.items())},
                 "replay_sampled": self.replay_counters.sampled,
                 "replay_lost_transitions": self.replay_counters.lost,
                 "replay_restarts": self.replay_counters.restarts,

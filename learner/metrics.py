@@ -69,9 +69,15 @@ class MetricsLog:
         # limiter holding it back, or batches slower than its gradient steps).
         row["batch_wait_fraction"] = (
             round((counters["batch_wait_s"] - prev["batch_wait_s"]) / window, 3) if prev else None)
+        # Each replay shard's inserts over the window, from its own counter.
+        before = prev["replay_shards"] if prev else {}
+        for i, shard in row["replay_shards"].items():
+            shard["inserts_per_s"] = (round((shard["inserted"] - before[i]["inserted"]) / window, 2)
+                                      if i in before else None)
         if counters["replay_heard"]:
             self._prev = {"time": now, **{k: counters[k] for k in
-                                          (*RATES, "replay_sampled", "batch_wait_s")}}
+                                          (*RATES, "replay_sampled", "batch_wait_s",
+                                           "replay_shards")}}
         self._file.write(json.dumps(row) + "\n")
         self._scalars(row)
         log.info(
@@ -88,6 +94,11 @@ class MetricsLog:
             row["weights_version"], _fmt(row["policy_lag"], 0), row["actors_alive"],
             row["replay_lost_chunks"], row["replay_duplicated_chunks"],
             row["replay_resent_chunks"], row["replay_late_chunks"], row["replay_lost_transitions"])
+        if len(row["replay_shards"]) > 1:
+            log.info("%.0fs window | replay shards: %s", window, " | ".join(
+                f"{i}: size {sh['size']} in {_fmt(sh['inserts_per_s'])}/s"
+                + ("" if sh["answering"] else " (not answering)")
+                for i, sh in row["replay_shards"].items()))
         return row
 
     def _scalars(self, row: dict) -> None:

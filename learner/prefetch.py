@@ -1,11 +1,14 @@
-"""Batches requested from the replay ahead of the training loop, on a thread of their own."""
+"""Batches requested from the replay ahead of the training loop, on a thread of their own:
+each request to one replay shard, chosen in proportion to the shards' sizes."""
 from __future__ import annotations
 
 import dataclasses
 import logging
 import queue
 import threading
+from typing import Callable, NamedTuple
 
+import numpy as np
 import zenoh
 
 from proto.keys import Keys
@@ -31,6 +34,26 @@ def split(batch: Batch, size: int) -> list[Batch]:
             for i in range(0, len(batch), size)]
 
 
+class Drawn(NamedTuple):
+    """A batch and the replay shard it came from (its priorities go back there)."""
+
+    shard: int
+    batch: Batch
+
+
+def choose_shard(sizes: dict[int, int], rng: np.random.Generator) -> int | None:
+    """A shard drawn in proportion to its size (uniformly while none holds anything), so
+    that every transition stored is as likely to be sampled whichever shard holds it;
+    None when no shard answers."""
+    if not sizes:
+        return None
+    shards = sorted(sizes)
+    weights = np.array([sizes[i] for i in shards], float)
+    if weights.sum() <= 0:
+        return shards[int(rng.integers(len(shards)))]
+    return shards[int(rng.choice(len(shards), p=weights / weights.sum()))]
+
+
 def batches_per_request(settings: LearnerSettings) -> int:
     """The settings' batches_per_request, as many as one request may hold (MAX_BATCH)."""
     return max(1, min(settings.batches_per_request, MAX_BATCH // settings.batch_size))
@@ -43,11 +66,15 @@ class Prefetcher:
     RATE_LIMITED_WAIT_S = 0.005
 
     def __init__(self, session: zenoh.Session, keys: Keys, settings: LearnerSettings,
-                 rejections: Rejections) -> None:
-        self.batches: queue.Queue[Batch] = queue.Queue(maxsize=settings.prefetch)
+                 rejections: Rejections, sizes: Callable[[], dict[int, int]]) -> None:
+        """``sizes()``: the size of each shard that answers (``FleetCounters.shard_sizes``)."""
+        self.batches: queue.Queue[Drawn] = queue.Queue(maxsize=settings.prefetch)
         self.waiting_for_data = True
         self.rate_limited = 0  # requests the replay's rate limiter told to wait
-        self._querier = session.declare_querier(keys.sample, timeout=5.0)
+        self._queriers = {i: session.declare_querier(keys.of_shard(i).sample, timeout=5.0)
+                          for i in range(settings.replay_shards)}
+        self._sizes = sizes
+        self._rng = np.random.default_rng(settings.seed)
         self._batch_size = settings.batch_size
         self._request = encode(SampleRequest(settings.batch_size * batches_per_request(settings),
                                              settings.n_step))
@@ -57,7 +84,7 @@ class Prefetcher:
         self._thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
         self._thread.start()
 
-    def next(self, timeout_s: float) -> Batch | None:
+    def next(self, timeout_s: float) -> Drawn | None:
         """The next batch, or None when none came within ``timeout_s``."""
         try:
             return self.batches.get(timeout=timeout_s)
@@ -70,8 +97,8 @@ class Prefetcher:
         self._stop.set()
         self._thread.join()
 
-    def _fetch(self) -> Batch | None:
-        for reply in self._querier.get(payload=self._request):
+    def _fetch(self, shard: int) -> Batch | None:
+        for reply in self._queriers[shard].get(payload=self._request):
             if reply.ok is None:
                 continue
             try:
@@ -81,19 +108,25 @@ class Prefetcher:
                     raise WireError("bad_field_value", f"an action not below {self._n_actions}")
                 return batch
             except WireError as exc:
-                self._rejections.add(exc.reason, "replay/sample")
+                self._rejections.add(exc.reason, f"replay/{shard}/sample")
         return None
 
     def _run(self) -> None:
         answering = True
         while not self._stop.is_set():
-            batch = self._fetch()
+            # A shard is drawn among those whose stats come; with none yet, any (a replay
+            # answers a sample before its first stats).
+            shard = choose_shard(self._sizes() or dict.fromkeys(self._queriers, 0), self._rng)
+            if shard not in self._queriers:  # a shard beyond this learner's --replay-shards
+                shard = int(self._rng.integers(len(self._queriers)))
+            batch = self._fetch(shard)
             if (batch is not None) != answering:
                 answering = batch is not None
                 if answering:
                     log.info("the replay answers again: training goes on")
                 else:
-                    log.warning("no replay answers on replay/sample: training pauses until one does")
+                    log.warning("no replay answers on replay/%d/sample: training pauses until "
+                                "one does", shard)
             if batch is not None and batch.status == "rate_limited":
                 self.rate_limited += 1
                 self._stop.wait(self.RATE_LIMITED_WAIT_S)  # the actors are behind: let them insert
@@ -106,7 +139,7 @@ class Prefetcher:
             for part in split(batch, self._batch_size):
                 while not self._stop.is_set():
                     try:
-                        self.batches.put(part, timeout=0.2)
+                        self.batches.put(Drawn(shard, part), timeout=0.2)
                         break
                     except queue.Full:
                         pass

@@ -10,7 +10,7 @@ import zenoh
 
 from proto.heap import release_free_memory, tune_heap
 from proto.keys import Keys
-from proto.messages import Batch, PriorityUpdate, Progress, encode
+from proto.messages import PriorityUpdate, Progress, encode
 from proto.runs import resumes
 from proto.transport import open_client, reliable_publisher, status_publisher
 
@@ -19,7 +19,7 @@ from .broadcast import WeightsBroadcaster
 from .evaluations import Evaluations, describe
 from .fleet import FleetCounters
 from .metrics import MetricsLog
-from .prefetch import Prefetcher
+from .prefetch import Drawn, Prefetcher
 from .settings import LearnerSettings, epsilon_at
 from .trainer import Trainer, configure_torch
 
@@ -49,8 +49,10 @@ class Learner:
                                           self.ckpt_dir)
         self.weights.publish(trainer.online)
         self.progress_pub = status_publisher(session, keys.progress)
-        self.priorities_pub = reliable_publisher(session, keys.priorities)
-        self.prefetch = Prefetcher(session, keys, settings, self.fleet.rejections)
+        self.priorities_pubs = [reliable_publisher(session, keys.of_shard(i).priorities)
+                                for i in range(settings.replay_shards)]
+        self.prefetch = Prefetcher(session, keys, settings, self.fleet.rejections,
+                                   self.fleet.shard_sizes)
         self.token = session.liveliness().declare_token(keys.alive("learner", "0"))
         run_dir = Path(settings.runs_dir) / settings.run
         self.evaluations = Evaluations(settings, run_dir, restored.get("evaluations"))
@@ -90,10 +92,10 @@ class Learner:
         try:
             while not stop.is_set():
                 waiting_since = time.monotonic()
-                batch = self.prefetch.next(BATCH_WAIT_S)
+                drawn = self.prefetch.next(BATCH_WAIT_S)
                 self.batch_wait_s += time.monotonic() - waiting_since
-                if batch is not None:
-                    self._train_on(batch)
+                if drawn is not None:
+                    self._train_on(drawn)
                 now = time.monotonic()
                 if s.checkpoint_interval_s > 0 and now >= self.next_checkpoint and self.trainer.updates:
                     self._save_checkpoint()
@@ -120,14 +122,16 @@ class Learner:
         log.info("learner stopping after %d updates, weights v%d; checkpoint in %s",
                  self.trainer.updates, self.weights.version, self.ckpt_dir)
 
-    def _train_on(self, batch: Batch) -> None:
-        """One gradient step; then the new priorities, weights and checkpoint it calls for."""
-        s, trainer = self.settings, self.trainer
+    def _train_on(self, drawn: Drawn) -> None:
+        """One gradient step; then the new priorities (to the shard the batch came from),
+        weights and checkpoint it calls for."""
+        s, trainer, batch = self.settings, self.trainer, drawn.batch
         self.loss_sum += trainer.step(batch)
         self.loss_n += 1
         if batch.prioritized:
             td = trainer.last_td.cpu().numpy()
-            self.priorities_pub.put(encode(PriorityUpdate(batch.ids, td + s.priority_eps)))
+            self.priorities_pubs[drawn.shard].put(encode(PriorityUpdate(batch.ids,
+                                                                        td + s.priority_eps)))
         if trainer.updates % s.weights_every == 0:
             self.weights.publish(trainer.online)
         if trainer.updates % s.checkpoint_every == 0:

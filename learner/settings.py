@@ -30,6 +30,8 @@ class LearnerSettings:
     """Dueling heads (separate state value and action advantages) on the same trunk."""
     n_actions: Literal[2, 3] = 3
     """Actions the network scores: 2 (noop, jump; the paper's) or 3 (noop, jump, duck: ducks on the ground, falls fast in the air)."""
+    replay_shards: Annotated[int, AT_LEAST_ONE] = 1
+    """Shards the run's replay is split into: each batch comes from one, drawn in proportion to their sizes, and its priorities go back to it."""
     batch_size: Annotated[int, Range(1, MAX_BATCH)] = 32
     """Transitions per gradient step (the paper: 16)."""
     lr: Annotated[float, POSITIVE] = 1e-4

@@ -293,7 +293,7 @@ def access_control(run: str, users: list[str], tls: bool = False,
     router leaves by: what comes down that link was checked on its way into the run's
     router, and the link, which carries no user name on this side, is known by them.
     """
-    keys = Keys(run)
+    keys = Keys(run, shard=None)  # a role may use the keys of every replay shard
     rules = [{"id": "deliver", "permission": "allow", "flows": ["egress"],
               "messages": list(_DELIVERED), "key_exprs": [f"{keys.prefix}/**"]}]
     subjects = [{"id": "run", "usernames": list(users)}]

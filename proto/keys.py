@@ -1,9 +1,12 @@
 """Zenoh key expressions, all namespaced by run id: ``dino/<run>/...``."""
 from __future__ import annotations
 
+import re
+import zlib
 from dataclasses import dataclass
 
 ROOT = "dino"
+_NUMBERED = re.compile(r"(\d+)$")
 
 
 def _check_segment(value: str, what: str) -> str:
@@ -12,26 +15,46 @@ def _check_segment(value: str, what: str) -> str:
     return value
 
 
+def shard_of(actor: str, shards: int) -> int:
+    """The replay shard an actor's chunks go to: the number its id ends in (``actor-7``),
+    else the CRC-32 of its id, modulo the number of shards."""
+    numbered = _NUMBERED.search(actor)
+    return (int(numbered.group(1)) if numbered else zlib.crc32(actor.encode())) % shards
+
+
 @dataclass(frozen=True)
 class Keys:
-    """The key expressions of one run."""
+    """The key expressions of one run; those of the replay are of one of its shards."""
 
     run: str
+    shard: int | None = 0
+    """The replay shard whose keys ``transitions`` ... ``replay_stats`` name (None: every
+    shard's, a wildcard for subscriptions and access control)."""
 
     def __post_init__(self) -> None:
         _check_segment(self.run, "run id")
+        if self.shard is not None and (isinstance(self.shard, bool) or self.shard < 0):
+            raise ValueError(f"replay shard {self.shard!r} must be an int >= 0")
 
     @property
     def prefix(self) -> str:
         return f"{ROOT}/{self.run}"
 
+    @property
+    def replay(self) -> str:
+        """The shard's own keys start here."""
+        return f"{self.prefix}/replay/{'*' if self.shard is None else self.shard}"
+
+    def of_shard(self, shard: int | None) -> "Keys":
+        return Keys(self.run, shard)
+
     # actor -> replay
     def transitions(self, actor: str) -> str:
-        return f"{self.prefix}/transitions/{_check_segment(actor, 'actor id')}"
+        return f"{self.replay}/transitions/{_check_segment(actor, 'actor id')}"
 
     @property
     def all_transitions(self) -> str:
-        return f"{self.prefix}/transitions/*"
+        return f"{self.replay}/transitions/*"
 
     # actor -> learner
     def episodes(self, actor: str) -> str:
@@ -66,20 +89,20 @@ class Keys:
     # learner <-> replay
     @property
     def sample(self) -> str:
-        return f"{self.prefix}/replay/sample"
+        return f"{self.replay}/sample"
 
     @property
     def priorities(self) -> str:
-        return f"{self.prefix}/replay/priorities"
+        return f"{self.replay}/priorities"
 
     # actor <-> replay: the rate limiter's credit
     @property
     def credit(self) -> str:
-        return f"{self.prefix}/replay/credit"
+        return f"{self.replay}/credit"
 
     @property
     def replay_stats(self) -> str:
-        return f"{self.prefix}/replay/stats"
+        return f"{self.replay}/stats"
 
     # learner -> actors
     @property

@@ -48,11 +48,18 @@ def _queryable(replay: Replay, kind, answer, version=lambda request: None):
     return callback
 
 
+def shard_folder(settings: ReplaySettings) -> Path:
+    """Where a shard keeps its snapshot and log: runs/<run>/replay/<shard>/."""
+    return Path(settings.runs_dir) / settings.run / "replay" / str(settings.shard)
+
+
 def run(settings: ReplaySettings, stop: threading.Event) -> None:
     tune_heap()
-    keys = Keys(settings.run)
+    if settings.shard >= settings.shards:
+        raise ValueError(f"--shard {settings.shard} must be below --shards {settings.shards}")
+    keys = Keys(settings.run, settings.shard)
     replay = Replay(settings)
-    folder = Path(settings.runs_dir) / settings.run / "replay"
+    folder = shard_folder(settings)
     snapshot = folder / SNAPSHOT_FILE
     logged = settings.log_flush_s > 0 and settings.snapshot_interval_s > 0
     chunks = ChunkLog(folder / LOG_FILE) if logged else None
@@ -75,9 +82,10 @@ def run(settings: ReplaySettings, stop: threading.Event) -> None:
         session.declare_queryable(keys.credit, _queryable(
             replay, CreditRequest, replay.credit, lambda r: 1 if r.incarnation == 0 else None))
         stats_pub = status_publisher(session, keys.replay_stats)
-        token = session.liveliness().declare_token(keys.alive("replay", "0"))
-        log.info("replay up: run %s, capacity %d, %s sampling from %d transitions, "
-                 "samples per insert %s", settings.run, settings.capacity,
+        token = session.liveliness().declare_token(keys.alive("replay", str(settings.shard)))
+        log.info("replay up: run %s, shard %d of %d, capacity %d, %s sampling from %d "
+                 "transitions, samples per insert %s", settings.run, settings.shard,
+                 settings.shards, settings.capacity,
                  "prioritized" if settings.prioritized else "uniform", settings.min_size,
                  settings.samples_per_insert if replay.table.limiter.enabled else "unlimited")
         _serve(settings, replay, snapshot, stats_pub, stop)

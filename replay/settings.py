@@ -18,9 +18,13 @@ class ReplaySettings:
     run: str = "dino"
     """Run id: namespaces every key of this run, and names runs/<run>/replay/."""
     runs_dir: str = "runs"
-    """Folder under which runs/<run>/replay/replay.npz snapshots are written."""
+    """Folder under which runs/<run>/replay/<shard>/replay.npz snapshots are written."""
+    shard: Annotated[int, NON_NEGATIVE] = 0
+    """This replay's shard, 0 .. shards - 1: it takes the chunks of the actors whose ids fall to it (proto/README.md, "Replay shards") and keeps its own storage, rate limiter and snapshot."""
+    shards: Annotated[int, AT_LEAST_ONE] = 1
+    """Shards the run's replay is split into (each a replay process)."""
     capacity: Annotated[int, AT_LEAST_ONE] = 50_000
-    """Transitions kept; the oldest are evicted first."""
+    """Transitions kept (by this shard); the oldest are evicted first."""
     min_size: Annotated[int, AT_LEAST_ONE] = 1_000
     """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
     samples_per_insert: Annotated[float, NON_NEGATIVE] = 2.0
@@ -38,7 +42,7 @@ class ReplaySettings:
     log_max_mb: Annotated[int, AT_LEAST_ONE] = 256
     """MB the chunk log may hold: past it a snapshot is written, which empties it."""
     resume: ResumeMode = "no"
-    """Reload runs/<run>/replay/replay.npz, and the chunks of chunks.log after it, at start: no, yes, or auto (where either is there)."""
+    """Reload runs/<run>/replay/<shard>/replay.npz, and the chunks of chunks.log after it, at start: no, yes, or auto (where either is there)."""
     seed: int = 0
     """Seed of the sampler."""
     stats_interval_s: Annotated[float, POSITIVE] = 1.0

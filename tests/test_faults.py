@@ -251,7 +251,7 @@ def test_a_killed_learner_resumes_from_its_checkpoint_and_versions_go_on_upward(
 
 def test_a_killed_replay_comes_back_from_its_snapshot_and_its_loss_is_counted(stack):
     run, heard = stack.run, stack.heard
-    assert wait_for(lambda: (run.dir / "replay" / "replay.npz").is_file(), 30, 0.5), "no snapshot"
+    assert wait_for(lambda: (run.dir / "replay" / "0" / "replay.npz").is_file(), 30, 0.5), "no snapshot"
     old = heard.stats[-1].incarnation
     row = run.rows()[-1]
     replay = run.service("replay")
@@ -275,6 +275,9 @@ def test_a_killed_replay_comes_back_from_its_snapshot_and_its_loss_is_counted(st
     stack.figures["transitions lost"] = lost
     assert 0 <= lost <= before[-1].inserted and abs(lost - max(0, heard_lost)) <= second, \
         (lost, heard_lost, second)
+    # It came back with its snapshot and its log: at most the log's last second is lost
+    # (and the actor sends that again: it was not acknowledged).
+    assert lost <= second, (lost, second)
     # Training goes on from the new replay: its inserts, the learner's updates.
     base = told[-1]
     assert wait_for(lambda: [r for r in run.rows() if r["updates"] > base["updates"]
@@ -298,10 +301,12 @@ def test_a_killed_router_is_restarted_and_every_service_reconnects(stack):
     assert wait_for(lambda: stats[-1].actors["actor-0"]["chunks"] > s0["chunks"], 20, 0.2)
     s1 = stats[-1].actors["actor-0"]
     stack.others_unchanged("router")  # they reconnected by themselves
-    # Every seq published since is either stored or counted lost (or late).
+    # Every seq published since is stored: what the router lost the actor sent again.
     assert ((s1["chunks"] - s0["chunks"]) + (s1["lost"] - s0["lost"])
             == s1["last_seq"] - s0["last_seq"]), (s0, s1)
     stack.figures["chunks lost with the router"] = s1["lost"] - s0["lost"]
+    stack.figures["chunks sent again"] = s1["recovered"] + s1["resent"] - s0["recovered"] - s0["resent"]
+    assert s1["lost"] == s0["lost"] and s1["duplicated"] == s0["duplicated"], (s0, s1)
 
 
 def _browser(actor: psutil.Process) -> psutil.Process | None:

@@ -15,6 +15,8 @@ from replay.settings import ReplaySettings
 from replay.streams import ActorStream, Take
 from synthetic import SyntheticActor
 
+STATS_KEY = Keys("r").replay_stats  # shard 0's
+
 
 def test_sequence_accounting():
     s = ActorStream()
@@ -105,8 +107,9 @@ def test_policy_lag_counts_live_actors_only():
     from learner.fleet import FleetCounters
     fleet = FleetCounters()
     fleet.alive = {"live"}
-    fleet.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40},
-                                                     "departed": {"policy_version": 2}})
+    fleet._on_replay(ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40},
+                                                       "departed": {"policy_version": 2}}),
+                     STATS_KEY)
     assert fleet.snapshot(weights_version=41)["policy_lag"] == 1
 
 
@@ -123,7 +126,7 @@ def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_
     for chunk in chunks:
         old.insert(chunk)  # 30 more, after the snapshot: lost with the restart
     fleet = FleetCounters()
-    fleet._on_replay(old.stats(), "")
+    fleet._on_replay(old.stats(), STATS_KEY)
     new = Replay(settings)
     new.load(tmp_path / "replay.npz")
     restarted = new.stats()
@@ -134,15 +137,15 @@ def test_a_restarted_replay_is_told_by_its_incarnation_and_its_loss_counted(tmp_
     for chunk in random_chunks("b", 5, steps=10):
         new.insert(chunk)
     assert new.stats().inserted > old.stats().inserted
-    fleet._on_replay(new.stats(), "")
-    fleet._on_replay(old.stats(), "")  # the departed one's last stats, late: ignored
+    fleet._on_replay(new.stats(), STATS_KEY)
+    fleet._on_replay(old.stats(), STATS_KEY)  # the departed one's last stats, late: ignored
     row = fleet.snapshot(weights_version=1)
     lost = old.inserted - kept
     assert (row["replay_restarts"], row["replay_lost_transitions"]) == (1, lost) and lost > 0
     assert row["transitions"] == new.inserted + lost, "every transition accepted, stored or lost"
     # A restarted learner carries the counters on, the replay's incarnation with them.
     again = FleetCounters(fleet.carried())
-    again._on_replay(new.stats(), "")
+    again._on_replay(new.stats(), STATS_KEY)
     assert again.snapshot(weights_version=1)["transitions"] == new.inserted + lost
     assert again.replay_counters.restarts == 1
 
@@ -155,7 +158,7 @@ def test_a_restarted_learner_waits_for_the_live_actors_own_versions():
     fleet = FleetCounters()
     fleet.alive = {"live"}
     # The replay's stats name the version of the actor's last chunk: one behind.
-    fleet.replay = ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40}})
+    fleet._on_replay(ReplayStats(0, 0, 0, 0, actors={"live": {"policy_version": 40}}), STATS_KEY)
     status = ActorStatus("live", 1, 100, 2, 41, 0.1, {}, 0.0)
     threading.Timer(0.3, fleet._on_status, (status, "")).start()
     started = time.monotonic()
@@ -185,7 +188,7 @@ def test_snapshot_on_sigterm_and_resume(tmp_path, router_endpoint):
             stats = wait_for(lambda: _stats(session, keys), 10)
             replay.send_signal(signal.SIGTERM)
             assert replay.wait(timeout=20) == 0
-            assert (tmp_path / run / "replay" / "replay.npz").is_file()
+            assert (tmp_path / run / "replay" / "0" / "replay.npz").is_file()
             replay = dino(*args, "--resume")
             resumed = wait_for(lambda: _stats(session, keys), 30)
             assert resumed.size == stats.size and resumed.inserted == stats.inserted
