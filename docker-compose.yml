@@ -6,11 +6,15 @@
 #                                             replay snapshots) stays for the next `up`
 # Credentials: the router lets in only this stack's services, each limited to its own keys
 # (proto/access.py). Make them once, before the first `up` (the containers run as 10001):
-#   python3 -m cli secrets --dir docker/secrets --owner 10001
+#   python3 -m cli secrets --dir docker/secrets --host compose --owner 10001
+# The actors connect to their own host's router (host-router, on the network actors alone),
+# which is linked to the run's router: a weights broadcast crosses to a host once, however
+# many actors it runs.
 # Several machines: the router, replay and learner on one (DINO_ROUTER_BIND=0.0.0.0, TCP 7447
-# open), actors elsewhere with DINO_ROUTER=tcp/<that machine>:7447 and
-#   docker compose up -d --no-deps --scale actor=N actor
-# with docker/secrets/actor copied from the router's machine (or DINO_SECRETS=<its folder>).
+# open), actors elsewhere, with their host's router linked to it:
+#   DINO_ROUTER=tcp/<that machine>:7447 docker compose up -d --no-deps --scale actor=N host-router actor
+# with docker/secrets/hosts/compose/ copied from the router's machine (or DINO_SECRETS=<its
+# folder>).
 # Every setting is an environment variable: set it in the shell or in .env. Each flag of a
 # service (`dino learner --help`, ...) is read from the DINO_<FLAG> variable listed under that
 # service when it is set, and keeps the service's own default when not; DINO_PRESET=paper
@@ -42,7 +46,10 @@ services:
     build: {<<: *build, target: router}
     image: ${DINO_IMAGE_PREFIX:-dino/}router:${DINO_TAG:-latest}
     restart: ${DINO_RESTART:-unless-stopped}
-    secrets: [users]
+    # Beside users, what the hosts' routers (router.compose) may do: what their actors may.
+    secrets: [users, {source: host_users, target: hosts/compose/users}]
+    networks:
+      default: {aliases: [central]}  # the name the hosts' routers reach it by
     environment:
       - DINO_LISTEN=tcp/0.0.0.0:7447
       - DINO_RUN=${DINO_RUN:-dino}
@@ -54,6 +61,30 @@ services:
     healthcheck:
       <<: *healthcheck
       test: ["CMD", "dino-healthcheck", "listening", "7447"]
+      start_period: 20s
+
+  host-router:
+    # This host's router, linked to the run's (DINO_ROUTER, as the others' --router). It lets
+    # in the actors alone, on the network actors, where it is router too; it listens there
+    # only, never where its link leaves, which it would otherwise take an actor for.
+    build: {<<: *build, target: router}
+    image: ${DINO_IMAGE_PREFIX:-dino/}router:${DINO_TAG:-latest}
+    restart: ${DINO_RESTART:-unless-stopped}
+    depends_on: [router]  # start order only: it links to the run's router once that is up
+    secrets: [host_users, host_router]
+    environment:
+      - DINO_CONNECT=${DINO_ROUTER:-tcp/central:7447}
+      - DINO_LISTEN=tcp/local-router:7447
+      - DINO_RUN=${DINO_RUN:-dino}
+      - DINO_USERS=/run/secrets/host_users
+      - DINO_CREDENTIALS=/run/secrets/host_router
+      - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
+    networks:
+      default: {}
+      actors: {aliases: [router, local-router]}
+    healthcheck:
+      <<: *healthcheck
+      test: ["CMD", "dino-healthcheck", "connected", "7447"]
       start_period: 20s
 
   replay:
@@ -136,8 +167,10 @@ services:
     # No DINO_ID: each replica's id is its container's hostname (the image's default),
     # unique in the run and the same when that container starts again.
     secrets: [actor]
+    depends_on: [host-router]
+    networks: [actors]
     environment:
-      - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}
+      - DINO_ROUTER=tcp/router:7447  # on the network actors: this host's router
       - DINO_RUN=${DINO_RUN:-dino}
       - DINO_CREDENTIALS=/run/secrets/actor
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
@@ -160,8 +193,13 @@ services:
 volumes:
   runs:
 
+networks:
+  actors:  # the actors and their host's router, nothing else
+
 secrets:
   users: {file: "${DINO_SECRETS:-./docker/secrets}/users"}
   replay: {file: "${DINO_SECRETS:-./docker/secrets}/replay"}
   learner: {file: "${DINO_SECRETS:-./docker/secrets}/learner"}
-  actor: {file: "${DINO_SECRETS:-./docker/secrets}/actor"}
+  actor: {file: "${DINO_SECRETS:-./docker/secrets}/hosts/compose/actor"}
+  host_users: {file: "${DINO_SECRETS:-./docker/secrets}/hosts/compose/users"}
+  host_router: {file: "${DINO_SECRETS:-./docker/secrets}/hosts/compose/router"}

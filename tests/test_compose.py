@@ -22,7 +22,8 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(os.geteuid() != 0, reason="podman, apt and debootstrap need root")]
 
 COMPOSE_FILE = ROOT / "docker-compose.yml"
-SERVICES = ("router", "replay", "learner", "actor")
+SERVICES = ("router", "host-router", "replay", "learner", "actor")
+IMAGES = ("router", "replay", "learner", "actor")  # host-router runs the router's
 # "... | env 167.7 steps/s (2961 total) | ... | actors 2"
 THROUGHPUT = re.compile(r"env ([\d.]+) steps/s \((\d+) total\).*\| actors (\d+)")
 # Well above each image (docker/README.md); the CUDA build of torch alone is several GB.
@@ -111,10 +112,15 @@ def test_compose_file_is_valid(tools):
         passed = json.loads(out.stdout)["services"][name]["environment"]
         missing = {f"DINO_{f.upper()}" for f in names} - set(passed) - {"DINO_ID"}
         assert not missing, f"{name} does not pass {sorted(missing)}"
-    # Actors on another machine point at the router's machine.
+    # Actors reach their own host's router alone, which is linked to the run's: on another
+    # machine, to the router's machine.
+    assert services["actor"]["networks"].keys() == {"actors"}
+    assert services["host-router"]["environment"]["DINO_CONNECT"] == "tcp/central:7447"
     env["DINO_ROUTER"] = "tcp/192.0.2.1:7447"
     out = _run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format", "json"], env=env)
-    assert json.loads(out.stdout)["services"]["actor"]["environment"]["DINO_ROUTER"] == env["DINO_ROUTER"]
+    services = json.loads(out.stdout)["services"]
+    assert services["host-router"]["environment"]["DINO_CONNECT"] == env["DINO_ROUTER"]
+    assert services["actor"]["environment"]["DINO_ROUTER"] == "tcp/router:7447"
 
 
 def test_dockerfiles_pass_hadolint(tools):
@@ -137,7 +143,8 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
            "DINO_SECRETS": str(tmp_path / "secrets")}
     transcript = tmp_path / "compose.log"
     # The stack's credentials, as its README says, for the containers' user.
-    _run(["python3", "-m", "cli", "secrets", "--dir", env["DINO_SECRETS"], "--owner", "10001"])
+    _run(["python3", "-m", "cli", "secrets", "--dir", env["DINO_SECRETS"], "--host", "compose",
+          "--owner", "10001"])
 
     def compose(*args, check=True, timeout=300):
         return _run([tools / "docker-compose", "-f", COMPOSE_FILE, *args], env=env,
@@ -164,7 +171,7 @@ def test_stack_builds_scales_and_keeps_its_runs(engine, tools, tmp_path):
 
     try:
         compose("up", "-d", "--no-build")
-        # Two actors (DINO_ACTORS=2) find the router by its service name and step.
+        # Two actors (DINO_ACTORS=2) find their host's router by its name and step.
         lines = wait_for(lambda: [ln for ln in learner_lines() if ln[2] == 2 and ln[1] > 0],
                          timeout_s=180, every_s=2)
         assert lines, f"the learner never saw 2 stepping actors:\n{compose('logs', '--no-color').stdout[-5000:]}"
@@ -244,7 +251,7 @@ def _check_images(tools, env) -> None:
     config = json.loads(_run([tools / "docker-compose", "-f", COMPOSE_FILE, "config", "--format",
                               "json"], env=env).stdout)
     sizes = {}
-    for name in SERVICES:
+    for name in IMAGES:
         image = config["services"][name]["image"]
         info = json.loads(_run(["podman", "image", "inspect", image]).stdout)[0]
         sizes[name] = round(info["Size"] / 1e6)
