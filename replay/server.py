@@ -54,7 +54,8 @@ class Replay:
         the log (else encoded again)."""
         with self._lock:
             take = self.streams.accept(chunk.actor, chunk.incarnation, chunk.seq,
-                                       chunk.policy_version, chunk.resent, self._flush)
+                                       chunk.policy_version, chunk.resent, self._flush,
+                                       self._durable)
             if take is Take.DROP:
                 return
             self.table.add(chunk.actor, chunk.frames, chunk.first, chunk.actions, chunk.rewards,

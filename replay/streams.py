@@ -45,8 +45,10 @@ class ActorStream:
         self.pending: dict[int, int] = {}
         self.seen = time.monotonic()  # when its last chunk arrived
 
-    def accept(self, incarnation: int, seq: int, resent: bool = False, flush: int = 0) -> Take:
-        """What to do with a chunk; ``flush``: the log flush it will be written in."""
+    def accept(self, incarnation: int, seq: int, resent: bool = False, flush: int = 0,
+               durable: int = 0) -> Take:
+        """What to do with a chunk; ``flush``: the log flush it will be written in, where
+        every flush up to ``durable`` is on disk."""
         self.seen = time.monotonic()
         if incarnation < self.incarnation:
             self.out_of_order += 1  # a departed process's chunk, after its successor's
@@ -81,6 +83,7 @@ class ActorStream:
             self.recovered += resent
             take = Take.CONTINUES if gap == 0 and not new_life else Take.STARTS
         self.chunks += 1
+        self._written(durable)
         self.pending[flush] = min(seq, self.pending.get(flush, seq))
         return take
 
@@ -97,11 +100,15 @@ class ActorStream:
         """The first seq from ``oldest`` on of ``incarnation`` not held for good, where every
         log flush up to ``durable`` is on disk."""
         received = self.received(incarnation, oldest)
-        for flush in [f for f in self.pending if f <= durable]:
-            del self.pending[flush]
+        self._written(durable)
         if incarnation != self.incarnation or not self.pending:
             return received
         return max(oldest, min(received, *self.pending.values()))
+
+    def _written(self, durable: int) -> None:
+        """Every flush up to ``durable`` is on disk: its chunks are pending no longer."""
+        for flush in [f for f in self.pending if f <= durable]:
+            del self.pending[flush]
 
     def as_dict(self) -> dict:
         return {**{c: getattr(self, c) for c in self.COUNTERS},
@@ -127,11 +134,11 @@ class Streams:
         self.by_actor = {k: ActorStream.from_state(v) for k, v in (state or {}).items()}
 
     def accept(self, actor: str, incarnation: int, seq: int, policy_version: int,
-               resent: bool = False, flush: int = 0) -> Take:
+               resent: bool = False, flush: int = 0, durable: int = 0) -> Take:
         """``ActorStream.accept`` for the actor's stream (made at its first chunk); a chunk
         taken records the policy version it was played with."""
         stream = self.by_actor.setdefault(actor, ActorStream())
-        take = stream.accept(incarnation, seq, resent, flush)
+        take = stream.accept(incarnation, seq, resent, flush, durable)
         if take is not Take.DROP:
             stream.policy_version = policy_version
         return take
