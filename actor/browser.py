@@ -24,6 +24,8 @@ from selenium import webdriver
 from selenium.common.exceptions import WebDriverException
 from selenium.webdriver.chrome.service import Service
 
+from .settings import Transport
+
 CHROMIUM = os.environ.get("DINO_CHROMIUM", "/usr/bin/chromium")
 CHROMEDRIVER = os.environ.get("DINO_CHROMEDRIVER", "/usr/bin/chromedriver")
 INSTALL_HINT = "install them with 'apt-get install -y chromium chromium-driver'"
@@ -33,7 +35,6 @@ FLAGS = (
     "--no-first-run", "--mute-audio", "--window-size=1280,800",
 )
 INTRO_FRAMES = 600  # at most this many virtual frames for the first episode's intro
-Transport = Literal["websocket", "selenium"]
 TRANSPORTS = get_args(Transport)
 Clock = Literal["stepped", "realtime"]
 CLOCKS = get_args(Clock)

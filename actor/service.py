@@ -19,7 +19,6 @@ from proto.rejections import Rejections, defended
 from proto.transport import open_client, reliable_publisher, status_publisher
 
 from .chunks import ChunkStream, InsertCredit
-from .env import ChromeDinoEnv
 from .eval_rounds import EvalRounds
 from .inference import GreedyQ
 from .settings import ActorSettings
@@ -95,24 +94,34 @@ def follow_learner(session: zenoh.Session, keys: Keys, policy: EpsilonGreedy) ->
 
 
 def run(settings: ActorSettings, stop: threading.Event) -> None:
-    tune_heap()
-    actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
-    keys = Keys(settings.run, shard_of(actor_id, settings.replay_shards))
-    seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)
-    policy = EpsilonGreedy(settings.n_actions, settings.epsilon, np.random.default_rng(seed),
-                           settings.dueling)
+    """The actor service: the browser's game, played epsilon-greedily."""
+    from .env import ChromeDinoEnv  # here: an actor of another env needs no browser driver
+
     env = ChromeDinoEnv(frame_skip=settings.frame_skip, n_actions=settings.n_actions,
                         max_steps=settings.max_steps or None, transport=settings.transport)
     try:
         env.browser  # launch now: a missing browser fails before anything is published
-        with open_client(settings.router, credentials=settings.credentials,
-                         shm_pool=settings.shm_mb << 20) as session:
-            _play(settings, actor_id, keys, seed, env, policy, session, stop)
+        play(settings, env, stop)
     finally:
         env.close()
 
 
-def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env: ChromeDinoEnv,
+def play(settings: ActorSettings, env, stop: threading.Event,
+         policy_type: type[EpsilonGreedy] = EpsilonGreedy) -> None:
+    """Play ``env`` (the Gymnasium API of ChromeDinoEnv) as the actor ``settings`` names,
+    with a policy of ``policy_type``, until ``stop``: everything an actor says and hears."""
+    tune_heap()
+    actor_id = settings.id or f"{socket.gethostname()}-{os.getpid()}"
+    keys = Keys(settings.run, shard_of(actor_id, settings.replay_shards))
+    seed = settings.seed if settings.seed >= 0 else zlib.crc32(actor_id.encode()) % (2**31)
+    policy = policy_type(settings.n_actions, settings.epsilon, np.random.default_rng(seed),
+                         settings.dueling)
+    with open_client(settings.router, credentials=settings.credentials,
+                     shm_pool=settings.shm_mb << 20) as session:
+        _play(settings, actor_id, keys, seed, env, policy, session, stop)
+
+
+def _play(settings: ActorSettings, actor_id: str, keys: Keys, seed: int, env,
           policy: EpsilonGreedy, session: zenoh.Session, stop: threading.Event) -> None:
     follow_learner(session, keys, policy)
     rounds = EvalRounds()

@@ -8,7 +8,8 @@ from proto.bounds import AT_LEAST_ONE, FRACTION, NON_NEGATIVE, Range
 from proto.messages import MAX_CHUNK_STEPS
 from proto.transport import DEFAULT_ROUTER, SHM_MB
 
-from .browser import Transport
+Transport = Literal["websocket", "selenium"]
+"""How steps reach the browser (actor/browser.py)."""
 
 
 @dataclass

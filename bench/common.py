@@ -34,15 +34,17 @@ def _settings_variables() -> set[str]:
                              for f in dataclasses.fields(s.settings))}
 
 
-def spawn(*args: str, quiet: bool = True, cpus: set[int] | None = None) -> subprocess.Popen:
+def spawn(*args: str, quiet: bool = True, cpus: set[int] | None = None,
+          log=None, module: str = "cli") -> subprocess.Popen:
     """``dino ARGS`` as a process of its own; the caller's DINO_* settings do not reach it,
     so a benchmark measures what its flags say (where the browser is, and the like, do).
-    ``cpus``: the only CPUs it and what it starts (a browser) may run on."""
-    out = subprocess.DEVNULL if quiet else None
+    ``cpus``: the only CPUs it and what it starts (a browser) may run on; ``log``: a file
+    open for writing that takes its output; ``module``: another module to run than dino's."""
+    out = log if log is not None else subprocess.DEVNULL if quiet else None
     settings = _settings_variables()
     env = {k: v for k, v in os.environ.items() if k not in settings}
     pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
-    return subprocess.Popen([sys.executable, "-m", "cli", *args], stdout=out, stderr=out,
+    return subprocess.Popen([sys.executable, "-m", module, *args], stdout=out, stderr=out,
                             start_new_session=True, env=env, preexec_fn=pin)
 
 
@@ -90,6 +92,17 @@ def fill_replay(router: str, run: str, transitions: int, actor: str = "bench-0")
         # A round trip to the replay after the last put: once it is answered, the replay
         # has them all (closing the session earlier drops what its queue still holds).
         list(session.get(Keys(run).credit, payload=encode(CreditRequest(actor, 1)), timeout=10))
+
+
+def wait_for(predicate, timeout_s: float, every_s: float = 0.5):
+    """The first true value of ``predicate()`` within ``timeout_s``, else its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(every_s)
+    return predicate()
 
 
 def cpu_s(pid: int) -> float:

@@ -13,7 +13,8 @@ from .presets import PRESETS, preset_name
 from .services import SERVICES
 from .flags import add_settings, settings_from
 
-BENCHES = ("codec", "env", "learner", "optimizer", "pipeline", "replay")
+BENCHES = ("codec", "delivery", "env", "fleet", "learner", "optimizer", "pipeline", "replay",
+           "soak")
 
 COMMANDS = {
     "up": "run router, replay, learner and N actors on this machine",
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command in TOOLS:
         return importlib.import_module(TOOLS[args.command]).run(args, command)
     if args.command == "bench":
-        return importlib.import_module(f"bench.{args.name}").main(args.flags)
+        return importlib.import_module(f"bench.{args.name.replace('-', '_')}").main(args.flags)
     if args.command == "up":
         from .up import run_up, up_settings
         up, services = up_settings(args, command)

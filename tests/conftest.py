@@ -2,11 +2,12 @@ import os
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import psutil
 import pytest
+
+from bench.common import wait_for  # noqa: F401  (the tests take it from here)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,11 +54,3 @@ def router_endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
 
 
-def wait_for(predicate, timeout_s: float, every_s: float = 0.5):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(every_s)
-    return predicate()

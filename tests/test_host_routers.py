@@ -14,7 +14,7 @@ import time
 import pytest
 
 from conftest import ROOT, dino, wait_for
-from netns import Procs, Star
+from bench.netns import Procs, Star
 from proto.access import (HOST_ROUTER, HOSTS, USERS, CredentialsError, access_control,
                           ensure_secrets, host_users, read_users)
 from proto.keys import Keys

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from conftest import ROOT, wait_for
-from netns import Procs, Star, ip
+from bench.netns import Procs, Star, ip
 
 pytestmark = [
     pytest.mark.slow,
