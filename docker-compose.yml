@@ -99,6 +99,10 @@ services:
       - DINO_RUNS_DIR=/data/runs
       - DINO_LOG_LEVEL=${DINO_LOG_LEVEL:-INFO}
       - DINO_PRESET
+      - DINO_SHARD=0
+      - DINO_SHARDS=${DINO_REPLAY_SHARDS:-1}
+      - DINO_LOG_FLUSH_S
+      - DINO_LOG_MAX_MB
       - DINO_CAPACITY
       - DINO_MIN_SIZE
       - DINO_SAMPLES_PER_INSERT
@@ -114,6 +118,14 @@ services:
     volumes:
       - runs:/data/runs
 
+  replay-1:
+    # The replay's second shard: DINO_REPLAY_SHARDS=2 docker compose --profile shards up.
+    # A third is one more service like this one (DINO_SHARD=2) and DINO_REPLAY_SHARDS=3.
+    extends: {service: replay}
+    profiles: [shards]
+    environment:
+      - DINO_SHARD=1
+
   learner:
     <<: *service
     build: {<<: *build, target: learner}
@@ -128,6 +140,12 @@ services:
       - DINO_PRESET
       - DINO_ALGO
       - DINO_LOG_INTERVAL_S
+      - DINO_REPLAY_SHARDS
+      - DINO_EVAL_INTERVAL_S
+      - DINO_EVAL_EPISODES
+      - DINO_EVAL_SEED
+      - DINO_EVAL_MAX_STEPS
+      - DINO_EVAL_TIMEOUT_S
       - DINO_DUELING
       - DINO_N_ACTIONS
       - DINO_BATCH_SIZE
@@ -180,6 +198,8 @@ services:
       - DINO_DUELING
       - DINO_FRAME_SKIP
       - DINO_CHUNK_STEPS
+      - DINO_REPLAY_SHARDS
+      - DINO_UNACKED_MB
       - DINO_EPSILON
       - DINO_TRANSPORT
       - DINO_SHM_MB
