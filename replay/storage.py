@@ -210,18 +210,35 @@ class FrameRing:
             size=self.size, prioritized=prioritized,
         )
 
+    def _held_spans(self) -> list[tuple[int, int]]:
+        """The slots of the frames held, as at most two [start, stop) ranges, oldest first."""
+        n, first = self._next_wid - self._oldest, self._oldest % self.slots
+        if n <= 0:
+            return []
+        if first + n <= self.slots:
+            return [(first, first + n)]
+        return [(first, self.slots), (0, first + n - self.slots)]
+
     def state(self) -> tuple[dict, dict]:
-        """What a snapshot keeps: scalar fields and arrays."""
+        """What a snapshot keeps: scalar fields, and the arrays' slots of the frames held
+        (``<array>_0`` and ``<array>_1``, the second where they wrap around), so that it is
+        as large as what the ring holds, not as its capacity."""
         meta = {"capacity": self._capacity, "slots": self.slots, "oldest": self._oldest,
                 "next_wid": self._next_wid, "held": self._held, "last": self._last}
-        return meta, {name: getattr(self, name) for name in self.ARRAYS}
+        return meta, {f"{name}_{k}": getattr(self, name)[a:b] for name in self.ARRAYS
+                      for k, (a, b) in enumerate(self._held_spans())}
 
     def restore(self, meta: dict, arrays) -> None:
         if (meta["capacity"], meta["slots"]) != (self._capacity, self.slots):
             raise ValueError(f"snapshot holds capacity {meta['capacity']}, this replay {self._capacity}")
+        self._oldest, self._next_wid = meta["oldest"], meta["next_wid"]
         for name in self.ARRAYS:
-            getattr(self, name)[:] = arrays[name]
-        self._oldest, self._next_wid, self._held = meta["oldest"], meta["next_wid"], meta["held"]
+            if name in arrays:  # a snapshot of every slot, as they were written before
+                getattr(self, name)[:] = arrays[name]
+                continue
+            for k, (a, b) in enumerate(self._held_spans()):
+                getattr(self, name)[a:b] = arrays[f"{name}_{k}"]
+        self._held = meta["held"]
         self._last = {k: int(v) for k, v in meta["last"].items()}
         self._size = None
 

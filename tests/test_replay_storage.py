@@ -481,3 +481,43 @@ def test_snapshot_round_trip(tmp_path):
         assert np.array_equal(getattr(x, name), getattr(y, name)), name
     with pytest.raises(ValueError, match="capacity"):
         Table(300).load(path)
+
+
+def test_a_snapshot_is_as_large_as_what_is_held_and_wraps_around(tmp_path):
+    big = Table(100_000)
+    _episode(big, "a", [0.1] * 40, terminal=True, tag=0)
+    path = tmp_path / "replay.npz"
+    big.save(path, {})
+    assert path.stat().st_size < 50 * 80 * 80 + 200_000, "40 frames, not 100,000 slots"
+    # A small ring gone round more than once: the frames held wrap past its last slot.
+    ring = Table(50, headroom=4)
+    for k in range(7):
+        _episode(ring, "a", [0.1] * 13, terminal=True, tag=k * 20)
+    assert ring.ring._oldest % ring.ring.slots > ring.ring._next_wid % ring.ring.slots
+    ring.save(path, {})
+    copy = Table(50, headroom=4)
+    copy.load(path)
+    x = ring.sample(64, np.random.default_rng(1))
+    y = copy.sample(64, np.random.default_rng(1))
+    for name in ("frames", "actions", "rewards", "terminals", "ids", "steps"):
+        assert np.array_equal(getattr(x, name), getattr(y, name)), name
+    assert copy.size == ring.size
+
+
+def test_a_snapshot_of_every_slot_as_written_before_still_loads(tmp_path):
+    import json
+
+    ring = Table(60, headroom=4)
+    for k in range(3):
+        _episode(ring, "a", [0.1] * 13, terminal=True, tag=k * 20)
+    meta, _ = ring.ring.state()
+    meta = {**meta, "prioritized": False, "alpha": 0.6, "max_priority": 1.0,
+            "extra": {"inserted": ring.inserted, "sampled": 0}}
+    path = tmp_path / "old.npz"
+    np.savez(path, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
+             **{name: getattr(ring.ring, name) for name in ring.ring.ARRAYS})
+    copy = Table(60, headroom=4)
+    copy.load(path)
+    assert copy.size == ring.size
+    x, y = (t.sample(16, np.random.default_rng(2)) for t in (ring, copy))
+    assert np.array_equal(x.frames, y.frames) and np.array_equal(x.ids, y.ids)
