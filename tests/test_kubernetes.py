@@ -81,6 +81,19 @@ def _compose_env(service: str) -> dict[str, str | None]:
     return env
 
 
+def _value(env: dict, settings: dict) -> str:
+    """A container's variable as its first pod sees it: its value, a key of the settings
+    (the ConfigMap), or the pod's ordinal."""
+    source = env.get("valueFrom", {})
+    if "configMapKeyRef" in source:
+        assert source["configMapKeyRef"]["name"] == settings["metadata"]["name"], env
+        return settings["data"][source["configMapKeyRef"]["key"]]
+    if "fieldRef" in source:
+        assert source["fieldRef"]["fieldPath"] == "metadata.labels['apps.kubernetes.io/pod-index']"
+        return "0"
+    return env["value"]
+
+
 def _seconds(text: str) -> int:
     assert text.endswith("s"), text
     return int(text[:-1])
@@ -125,7 +138,8 @@ def test_every_container_follows_the_compose_stack(rendered):
     uid, gid = map(int, users.pop())
     known = {name for service in compose for name in _compose_env(service)}
     for deployment, objects in rendered.items():
-        settings = next(o for o in objects if o["kind"] == "ConfigMap")["data"]
+        settings_map = next(o for o in objects if o["kind"] == "ConfigMap")
+        settings = settings_map["data"]
         assert set(settings) <= known, f"settings compose does not know: {set(settings) - known}"
         assert "DINO_ID" not in settings, "replicas need distinct ids"
         claims = {o["metadata"]["name"] for o in objects if o["kind"] == "PersistentVolumeClaim"}
@@ -137,7 +151,10 @@ def test_every_container_follows_the_compose_stack(rendered):
             assert not pod.get("automountServiceAccountToken", True), f"{where}: API token"
             security = pod["securityContext"]
             assert security["runAsNonRoot"] and (security["runAsUser"], security["runAsGroup"]) == (uid, gid), where
+            # What the restricted Pod Security Standard asks besides.
+            assert security["seccompProfile"]["type"] == "RuntimeDefault", where
             assert container["securityContext"]["allowPrivilegeEscalation"] is False, where
+            assert container["securityContext"]["capabilities"]["drop"] == ["ALL"], where
 
             resources = container["resources"]
             for kind in ("cpu", "memory"):
@@ -159,9 +176,9 @@ def test_every_container_follows_the_compose_stack(rendered):
                 _seconds(check["start_period"])), f"{where}: liveness is compose's healthcheck"
 
             # The same variables as compose, with compose's values where compose gives one.
-            env = {e["name"]: e.get("value") for e in container["env"]}
+            env = {e["name"]: _value(e, settings_map) for e in container["env"]}
             assert [s["configMapRef"]["name"] for s in container["envFrom"]] == [
-                next(o for o in objects if o["kind"] == "ConfigMap")["metadata"]["name"]], where
+                settings_map["metadata"]["name"]], where
             wanted = _compose_env(name)
             assert set(env) <= set(wanted), f"{where}: not compose's {set(env) - set(wanted)}"
             given = {**settings, **env}
@@ -254,3 +271,4 @@ def test_passwords_are_in_the_secrets_alone(deploy, rendered):
                 assert any(p in text for p in passwords), name
             else:
                 assert not any(p in text for p in passwords), f"{name}: {obj['kind']}"
+

@@ -1,8 +1,8 @@
-# The replay, a StatefulSet: each replica keeps its own runs volume (the claim runs-replay-<n>)
-# across restarts and rescheduling, and goes on from its snapshot there,
-# /data/runs/<run>/replay/replay.npz (DINO_RESUME=auto, settings.env), as compose does.
-# One replica today; a sharded replay would take its shard from the pod's ordinal, the label
-# apps.kubernetes.io/pod-index.
+# The replay, a StatefulSet: each replica keeps its own runs volume (the claim
+# runs-replay-<n>) across restarts and rescheduling, and goes on from its snapshot there,
+# under /data/runs/<run>/replay/ (DINO_RESUME=auto, settings.env), as compose does. Each
+# replica is one shard of the replay, the pod's ordinal; DINO_REPLAY_SHARDS (settings.env)
+# is how many there are.
 apiVersion: apps/v1
 kind: StatefulSet
 metadata:
@@ -25,6 +25,10 @@ spec:
             - {name: DINO_ROUTER, value: tcp/router:7447}
             - {name: DINO_CREDENTIALS, value: /run/secrets/replay}
             - {name: DINO_RUNS_DIR, value: /data/runs}
+            - name: DINO_SHARD  # the pod's ordinal: replay-0 is shard 0, replay-1 shard 1, ...
+              valueFrom: {fieldRef: {fieldPath: "metadata.labels['apps.kubernetes.io/pod-index']"}}
+            - name: DINO_SHARDS  # the shards the learner and the actors are told of
+              valueFrom: {configMapKeyRef: {name: dino-settings, key: DINO_REPLAY_SHARDS}}
           envFrom:
             - configMapRef: {name: dino-settings}
           resources:
