@@ -1,26 +1,52 @@
 #!/usr/bin/env bash
-# One run of the results: train (or carry on) with dino up, evaluate its final weights on
-# the 20 seeded episodes every run is judged on, and keep what the report needs in results/.
+# One run of the results: train (or carry on) with dino up, evaluate its kept agent (the best
+# evaluation round's weights, best/; the final weights of a run that evaluated none) on the
+# 20 seeded episodes every run is judged on, and keep what the report needs in results/.
 #   bash scripts/experiment.sh RUN_ID [dino up flags...]
 # Give a budget (--total-env-steps N or --duration-s S). A run whose checkpoint is there is
-# continued (--resume); the evaluation runs once the learner has reached --total-env-steps,
-# or at once when the budget is --duration-s.
+# continued (--resume), for what is left of its budget: S less the training time its
+# metrics.jsonl already holds. The evaluation runs once the budget is spent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run=$1
 shift
 dino=.venv/bin/dino
-resume=()
-[ -f "runs/$run/checkpoints/learner.pt" ] && resume=(--resume)
-"$dino" up --run "$run" "${resume[@]}" "$@"
-
-budget=$(python3 -c 'import sys; a = sys.argv[1:]; print(a[a.index("--total-env-steps") + 1] if "--total-env-steps" in a else 0)' "$@")
-steps=$(tail -n 1 "runs/$run/metrics.jsonl" | python3 -c 'import json, sys; print(json.load(sys.stdin)["env_steps"])')
-if [ "$budget" -gt 0 ] && [ "$steps" -lt "$budget" ]; then
-    echo "experiment: $run stopped at $steps of $budget env steps; run this again to carry on"
+metrics="runs/$run/metrics.jsonl"
+# The budget: the flag's value, and how much of it the run's metrics already hold.
+spent() {
+    python3 - "$metrics" "$@" <<'PY'
+import json, sys
+path, args = sys.argv[1], sys.argv[2:]
+rows = [json.loads(line) for line in open(path)] if __import__("os").path.exists(path) else []
+for flag, done in (("--total-env-steps", rows[-1]["env_steps"] if rows else 0),
+                   ("--duration-s", sum(r["window_s"] for r in rows))):
+    if flag in args:
+        print(flag, args[args.index(flag) + 1], done)
+        break
+else:
+    print("none 0 0")
+PY
+}
+read -r flag budget done < <(spent "$@")
+args=("$@")
+if [ -f "runs/$run/checkpoints/learner.pt" ]; then
+    if [ "$flag" = --duration-s ]; then  # what is left of the training time
+        left=$(python3 -c "print(max(0.0, $budget - $done))")
+        for i in "${!args[@]}"; do [ "${args[$i]}" = --duration-s ] && args[$((i + 1))]=$left; done
+    fi
+    args=(--resume "${args[@]}")
+fi
+if python3 -c "import sys; sys.exit(0 if '$flag' == 'none' or $done < $budget - 30 else 1)"; then
+    "$dino" up --run "$run" "${args[@]}"
+fi
+read -r flag budget done < <(spent "$@")
+if python3 -c "import sys; sys.exit(0 if '$flag' != 'none' and $done < $budget - 30 else 1)"; then
+    echo "experiment: $run stopped at $done of its $flag $budget; run this again to carry on"
     exit 0
 fi
-"$dino" eval --policy "runs/$run/checkpoints" --episodes 20 --seed 1000 --max-steps 30000 \
+policy="runs/$run/checkpoints"
+[ -f "runs/$run/best/weights.msgpack" ] && policy="runs/$run/best"
+"$dino" eval --policy "$policy" --episodes 20 --seed 1000 --max-steps 30000 \
     --workers 2 --no-progress --out "runs/$run/eval.json"
 mkdir -p "results/$run"
 cp "runs/$run/metrics.jsonl" "runs/$run/episodes.jsonl" "runs/$run/run.json" \
