@@ -50,6 +50,12 @@ class _Chunk:
                                self.epsilons[:n].copy())
 
 
+RESEND_AFTER_S = 1.0
+"""A chunk the replay says it lacks is sent again only if its last send is this old: the
+answer to the question asked right after a put can overtake that put on its way through the
+replay's threads, and would otherwise have every chunk sent twice."""
+
+
 class Unacked:
     """The chunks published that the replay has not acknowledged, oldest first, as their
     wire maps (the frames compressed), within ``limit`` bytes: past it the oldest are given
@@ -57,7 +63,8 @@ class Unacked:
 
     def __init__(self, limit: int) -> None:
         self.limit = limit
-        self._kept: deque[tuple[int, dict, int]] = deque()  # (seq, wire map, payload bytes)
+        # [seq, wire map, payload bytes, time.monotonic() of its last send]
+        self._kept: deque[list] = deque()
         self.bytes = 0
         self.dropped = 0
 
@@ -71,7 +78,7 @@ class Unacked:
     def keep(self, seq: int, chunk: dict, size: int) -> None:
         if self.limit <= 0:
             return  # none kept: none resent
-        self._kept.append((seq, chunk, size))
+        self._kept.append([seq, chunk, size, time.monotonic()])
         self.bytes += size
         while self.bytes > self.limit:
             self._forget_oldest()
@@ -85,9 +92,15 @@ class Unacked:
     def _forget_oldest(self) -> None:
         self.bytes -= self._kept.popleft()[2]
 
-    def from_seq(self, seq: int) -> list[dict]:
-        """The wire maps of the chunks kept from ``seq`` on, oldest first."""
-        return [chunk for s, chunk, _ in self._kept if s >= seq]
+    def due(self, seq: int, after_s: float) -> list[dict]:
+        """The wire maps of the chunks kept from ``seq`` on, oldest first, last sent at least
+        ``after_s`` ago; each is taken as sent again now."""
+        now, due = time.monotonic(), []
+        for kept in self._kept:
+            if kept[0] >= seq and now - kept[3] >= after_s:
+                kept[3] = now
+                due.append(kept[1])
+        return due
 
 
 class InsertCredit:
@@ -165,7 +178,8 @@ class ChunkStream:
 
     def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str, chunk_steps: int,
                  policy_version: Callable[[], int], credit: InsertCredit | None,
-                 stop: threading.Event, keep_bytes: int = 0) -> None:
+                 stop: threading.Event, keep_bytes: int = 0,
+                 resend_after_s: float = RESEND_AFTER_S) -> None:
         self._pub = reliable_publisher(session, keys.transitions(actor_id))
         self._chunk = _Chunk(chunk_steps)
         self._actor, self._steps = actor_id, chunk_steps
@@ -176,6 +190,7 @@ class ChunkStream:
         self.sent = 0  # frames published
         self.resent = 0  # chunks sent again
         self.unacked = Unacked(keep_bytes if credit is not None else 0)
+        self._resend_after_s = resend_after_s
         if credit is not None:
             credit.incarnation = self.incarnation
             credit.ask(chunk_steps, self.seq)
@@ -212,7 +227,7 @@ class ChunkStream:
         """Forget what the replay holds, and send again what it has not received."""
         self.unacked.forget_below(answer.held)
         if answer.received < self.seq:
-            for chunk in self.unacked.from_seq(answer.received):
+            for chunk in self.unacked.due(answer.received, self._resend_after_s):
                 self._pub.put(pack({**chunk, "resent": True}))
                 self.resent += 1
 

@@ -49,7 +49,9 @@ def test_unacked_chunks_are_kept_within_their_limit_and_forgotten_once_held():
     for seq in range(3):
         kept.keep(seq, {"seq": seq}, 100)
     assert (len(kept), kept.dropped, kept.oldest(3)) == (2, 1, 1), "the oldest given up"
-    assert [c["seq"] for c in kept.from_seq(2)] == [2]
+    assert kept.due(2, after_s=60) == [], "just sent: its put may still be on its way"
+    assert [c["seq"] for c in kept.due(2, after_s=0)] == [2]
+    assert kept.due(1, after_s=60) == [] and [c["seq"] for c in kept.due(1, after_s=0)] == [1, 2]
     kept.forget_below(2)
     assert (len(kept), kept.bytes, kept.oldest(3)) == (1, 100, 2)
     kept.forget_below(3)
@@ -180,8 +182,9 @@ class _Link:
 def test_every_chunk_is_stored_once_through_lost_puts_and_replay_crashes(tmp_path):
     rng = np.random.default_rng(3)
     link = _Link(_logged_replay(tmp_path))
+    # This link delivers a put before the answer after it: what is lacking is sent again at once.
     stream = ChunkStream(link, Keys("t"), "a", 16, lambda: 1, InsertCredit(link, Keys("t"), "a"),
-                         threading.Event(), keep_bytes=64 << 20)
+                         threading.Event(), keep_bytes=64 << 20, resend_after_s=0)
     frames = rng.integers(0, 255, (4000, 80, 80), np.uint8)
     for step in range(4000):
         if step in (1000, 1100, 1116):  # kill -9 of the router: what it held is gone
