@@ -51,9 +51,10 @@ class _Chunk:
 
 
 RESEND_AFTER_S = 1.0
-"""A chunk the replay says it lacks is sent again only if its last send is this old: the
-answer to the question asked right after a put can overtake that put on its way through the
-replay's threads, and would otherwise have every chunk sent twice."""
+"""A chunk the replay says it lacks is sent again only if its last send is this old, or 4
+credit round trips (the slowest of the last 16) where that is longer: the answer to the
+question asked right after a put can overtake that put on its way through a busy replay's
+threads, and would otherwise have every chunk sent twice."""
 
 
 class Unacked:
@@ -118,6 +119,8 @@ class InsertCredit:
         self._querier = session.declare_querier(keys.credit, timeout=2.0)
         self._actor, self.incarnation = actor_id, incarnation
         self._asked = None  # the replies to the question sent ahead
+        self._asked_at = 0.0
+        self._round_trips: deque[float] = deque(maxlen=16)
         self._waited_s = 0.0
         self._since: float | None = None
 
@@ -132,6 +135,12 @@ class InsertCredit:
         ``oldest`` on that the replay holds; the answer comes later."""
         request = CreditRequest(self._actor, steps, self.incarnation, oldest)
         self._asked = self._querier.get(payload=encode(request))
+        self._asked_at = time.monotonic()
+
+    @property
+    def resend_after_s(self) -> float:
+        """How old a chunk's last send must be before it is sent again (RESEND_AFTER_S)."""
+        return max(RESEND_AFTER_S, 4 * max(self._round_trips, default=0.0))
 
     def answer(self) -> Credit | None:
         """The replay's answer to the question sent ahead (None: no replay answered).
@@ -145,6 +154,8 @@ class InsertCredit:
                     answer = decode(reply.ok.payload, Credit)
                 except WireError:
                     pass
+        if answer is not None:
+            self._round_trips.append(time.monotonic() - self._asked_at)
         return answer
 
     def wait(self, steps: int, oldest: Callable[[], int], stop: threading.Event,
@@ -173,13 +184,14 @@ class ChunkStream:
     ``credit`` grants it (``credit=None``: no rate limiter to ask, and no acknowledgement).
     Each credit answer says which chunks the replay holds, forgotten then, and from which
     on it lacks some (lost in transit, or in a replay's crash), sent again at once, in order,
-    before the next chunk. ``keep_bytes``: the most bytes of chunks kept until acknowledged.
+    before the next chunk. ``keep_bytes``: the most bytes of chunks kept until acknowledged;
+    ``resend_after_s``: how old a lacking chunk's last send must be (None: the credit's).
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, actor_id: str, chunk_steps: int,
                  policy_version: Callable[[], int], credit: InsertCredit | None,
                  stop: threading.Event, keep_bytes: int = 0,
-                 resend_after_s: float = RESEND_AFTER_S) -> None:
+                 resend_after_s: float | None = None) -> None:
         self._pub = reliable_publisher(session, keys.transitions(actor_id))
         self._chunk = _Chunk(chunk_steps)
         self._actor, self._steps = actor_id, chunk_steps
@@ -227,7 +239,9 @@ class ChunkStream:
         """Forget what the replay holds, and send again what it has not received."""
         self.unacked.forget_below(answer.held)
         if answer.received < self.seq:
-            for chunk in self.unacked.due(answer.received, self._resend_after_s):
+            after_s = (self._credit.resend_after_s if self._resend_after_s is None
+                       else self._resend_after_s)
+            for chunk in self.unacked.due(answer.received, after_s):
                 self._pub.put(pack({**chunk, "resent": True}))
                 self.resent += 1
 
