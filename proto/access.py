@@ -237,6 +237,9 @@ def _permissions(keys: Keys, actor: str | None) -> dict[str, dict[str, list[str]
             "query": [keys.credit, keys.weights_latest],
             "declare_subscriber": [keys.weights, keys.progress, asked],
             "liveliness_token": [token],
+            # To tell "waiting for the replay" (or the learner) from a slow one.
+            "declare_liveliness_subscriber": [keys.all_alive("replay"), keys.all_alive("learner")],
+            "liveliness_query": [keys.all_alive("replay"), keys.all_alive("learner")],
         },
         "learner": {
             "put": [keys.weights, keys.progress, keys.priorities, keys.all_evaluate],
@@ -246,8 +249,8 @@ def _permissions(keys: Keys, actor: str | None) -> dict[str, dict[str, list[str]
             "declare_subscriber": [keys.all_episodes, keys.all_actor_status, keys.replay_stats,
                                    keys.all_evaluations],
             "liveliness_token": [keys.all_alive("learner")],
-            "declare_liveliness_subscriber": [keys.all_alive("actor")],
-            "liveliness_query": [keys.all_alive("actor")],
+            "declare_liveliness_subscriber": [keys.all_alive("actor"), keys.all_alive("replay")],
+            "liveliness_query": [keys.all_alive("actor"), keys.all_alive("replay")],
         },
         "replay": {
             "put": [keys.replay_stats],
@@ -255,6 +258,8 @@ def _permissions(keys: Keys, actor: str | None) -> dict[str, dict[str, list[str]
             "reply": [keys.sample, keys.credit],
             "declare_subscriber": [keys.all_transitions, keys.priorities],
             "liveliness_token": [keys.all_alive("replay")],
+            "declare_liveliness_subscriber": [keys.all_alive("learner")],
+            "liveliness_query": [keys.all_alive("learner")],
         },
     }
 

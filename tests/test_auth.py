@@ -1,5 +1,6 @@
 """Authentication and access control on a real Zenoh router: only the run's own services get
 a session, and each may say only what its role may (proto/access.py)."""
+import contextlib
 import json
 import subprocess
 import sys
@@ -94,6 +95,51 @@ def test_only_the_replay_answers_its_queries(secured):
     # Only the replay answers; batches are the learner's to ask for.
     assert samples == [b"replay"] and credit == [b"replay"] and asked == []
     assert set(tokens) == {t.alive("actor", "a0")}
+
+
+def test_the_roles_that_need_them_may_watch_the_replay_and_the_learner(secured):
+    """Actors may watch (subscribe to, query) alive/replay/* and alive/learner/*, the learner
+    alive/replay/*, the replay alive/learner/*; no one else's liveliness is theirs to see. A
+    session sees its own tokens whatever its rights: Zenoh matches them inside the session,
+    where the router's access control never sees them."""
+    endpoint, secrets, _ = secured
+    t = Keys("t")
+    users = {"a0": actor_user("a0"), "actor": "actor", "learner": "learner", "replay": "replay"}
+    with contextlib.ExitStack() as opened:
+        watchers = {name: opened.enter_context(_session(endpoint, secrets, user))
+                    for name, user in users.items()}
+        holds = {"replay": t.alive("replay", "0"), "learner": t.alive("learner", "0"),
+                 "a0": t.alive("actor", "a0")}
+        held = [watchers[name].liveliness().declare_token(key) for name, key in holds.items()]
+        watched: dict[tuple[str, str], list[str]] = {}
+        for name, session in watchers.items():
+            for role in ("replay", "learner", "actor"):
+                heard = watched.setdefault((name, role), [])
+                session.liveliness().declare_subscriber(
+                    t.all_alive(role), lambda s, heard=heard: heard.append(str(s.key_expr)),
+                    history=True)
+
+        def asked(session, role: str) -> set[str]:
+            return {str(r.ok.key_expr) for r in session.liveliness().get(t.all_alive(role), timeout=2)
+                    if r.ok}
+
+        allowed = {("a0", "replay"), ("a0", "learner"), ("actor", "replay"), ("actor", "learner"),
+                   ("learner", "replay"), ("learner", "actor"), ("replay", "learner")}
+        deadline = time.monotonic() + 30  # until the declarations have reached everyone
+        while time.monotonic() < deadline and not all(watched[k] for k in allowed):
+            time.sleep(0.1)
+        time.sleep(0.5)  # what is denied would have come by now too
+        queried = {(name, role): asked(session, role) for name, session in watchers.items()
+                   for role in ("replay", "learner", "actor")}
+        for token in held:
+            token.undeclare()
+    own = {role: {t.alive(role, "a0" if role == "actor" else "0")}
+           for role in ("replay", "learner", "actor")}
+    for (name, role), heard in watched.items():
+        expected = (own[role] if (name, role) in allowed else set()) | (
+            own[role] & {holds.get(name)})
+        assert set(heard) == expected, (name, role, "subscribed")
+        assert queried[(name, role)] == expected, (name, role, "queried")
 
 
 @pytest.mark.slow
