@@ -166,11 +166,11 @@ class Probe:
                                          cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=err, text=True, start_new_session=True)
 
-    def __call__(self, op: str, timeout_s: float = 60, **args):
+    def __call__(self, op: str, wait_s: float = 60, **args):
         self.proc.stdin.write(json.dumps({"op": op, **args}) + "\n")
         self.proc.stdin.flush()
-        if not select.select([self.proc.stdout], [], [], timeout_s)[0]:
-            pytest.fail(f"no answer to {op} in {timeout_s} s: {self.log.read_text()[-2000:]}")
+        if not select.select([self.proc.stdout], [], [], wait_s)[0]:
+            pytest.fail(f"no answer to {op} in {wait_s} s: {self.log.read_text()[-2000:]}")
         line = self.proc.stdout.readline()
         if not line:
             pytest.fail(f"the probe exited: {self.log.read_text()[-2000:]}")
@@ -287,6 +287,7 @@ def test_the_link_gives_no_one_more_than_their_credentials(fleet, probes):
     for probe, name, folder in ((h1, "h1-0", host1), (h1, "h1-1", host1),
                                 (h2, "h2-0", secrets / HOSTS / "h2")):
         probe("open", name=name, router=LOCAL, credentials=str(folder / f"actor.{name}"))
+    for probe, name in ((h1, "h1-1"), (h2, "h2-0")):  # the actors h1-0 would forge weights for
         probe("hear", name=name, key=t.weights)
     # Host 1's router's own credentials, straight to the run's router.
     h1("open", name="router.h1", router=f"tcp/{star.central_ip(1)}:7447",
