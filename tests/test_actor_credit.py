@@ -9,8 +9,8 @@ from actor.chunks import ChunkStream, InsertCredit
 from bench.common import random_chunks
 from conftest import dino, wait_for
 from proto.keys import Keys
-from proto.messages import (FRAME_H, FRAME_W, CreditRequest, SampleRequest, TransitionChunk,
-                            decode, encode)
+from proto.messages import (FRAME_H, FRAME_W, Credit, CreditRequest, SampleRequest,
+                            TransitionChunk, decode, encode)
 from proto.transport import open_client
 from replay.server import Replay
 from replay.service import _queryable
@@ -48,6 +48,7 @@ def test_the_answer_asked_ahead_is_used_and_a_refusal_holds_the_chunk(sessions):
     replay, asked = _replay_answering(replay_side, keys)
     credit = InsertCredit(actor_side, keys, "a-0")
     stop = threading.Event()
+    heard: list[Credit] = []  # every answer
 
     # One plain round trip to the replay, the yardstick of the waits below.
     started = time.monotonic()
@@ -58,7 +59,7 @@ def test_the_answer_asked_ahead_is_used_and_a_refusal_holds_the_chunk(sessions):
     credit.ask(32)
     assert wait_for(lambda: asked, 5, 0.01), "the question goes out at once"
     time.sleep(max(0.2, 5 * round_trip))  # the actor plays its chunk meanwhile
-    credit.wait(20, stop)
+    credit.wait(20, lambda: 0, stop, heard.append)
     assert asked == [CreditRequest("a-0", 32)], "the early answer serves: no second round trip"
     assert credit.waited_s < round_trip, "the answer was already there: no wait for it"
 
@@ -73,10 +74,11 @@ def test_the_answer_asked_ahead_is_used_and_a_refusal_holds_the_chunk(sessions):
 
     threading.Timer(0.5, learner_catches_up).start()
     started = time.monotonic()
-    credit.wait(32, stop)
+    credit.wait(32, lambda: 0, stop, heard.append)
     held = time.monotonic() - started
     assert held >= 0.45, "a refused chunk waits for the replay's grant"
     assert len(asked) > 4, "and asks again until granted"
+    assert [a.granted for a in heard[-2:]] == [False, True], "each answer is heard"
     assert replay.stats().rate_limited["insert"] >= 2
     assert credit.waited_s >= 0.45
 
@@ -85,10 +87,12 @@ def test_without_a_replay_the_wait_ends_with_stop(sessions):
     _, actor_side = sessions
     credit = InsertCredit(actor_side, Keys("nobody"), "a-0")
     stop = threading.Event()
+    heard: list[Credit] = []
     threading.Timer(0.5, stop.set).start()
     started = time.monotonic()
-    credit.wait(32, stop)
+    credit.wait(32, lambda: 0, stop, heard.append)
     assert 0.45 <= time.monotonic() - started < 5
+    assert heard == [], "no answer to hear"
 
 
 def test_a_chunk_stream_sees_its_subscriber_and_publishes_in_order(sessions):
