@@ -1,6 +1,6 @@
 """Named sets of settings. ``best`` is every service's own defaults (the best configuration
 measured: Double DQN, dueling heads, 3 actions, 3-step returns, batch 32, 2 samples per
-insert); the others change some.
+insert, a replay of 500,000); the others change some.
 
 A preset names fields by their settings-field name (a name two services share, such as
 ``n_actions``, means the same thing to both). Flags and DINO_* variables override a preset.

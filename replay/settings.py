@@ -23,8 +23,8 @@ class ReplaySettings:
     """This replay's shard, 0 .. shards - 1: it takes the chunks of the actors whose ids fall to it (proto/README.md, "Replay shards") and keeps its own storage, rate limiter and snapshot."""
     shards: Annotated[int, AT_LEAST_ONE] = 1
     """Shards the run's replay is split into (each a replay process)."""
-    capacity: Annotated[int, AT_LEAST_ONE] = 50_000
-    """Transitions kept (by this shard); the oldest are evicted first."""
+    capacity: Annotated[int, AT_LEAST_ONE] = 500_000
+    """Transitions kept (by this shard; 7.3 KB each, 3.66 GB at 500,000); the oldest are evicted first. A smaller one forgets the early game after one long episode (docs/results.md, "After a long episode"; the paper's is 50,000)."""
     min_size: Annotated[int, AT_LEAST_ONE] = 1_000
     """No batch is served before this many transitions are stored (the paper's OBSERVATION)."""
     samples_per_insert: Annotated[float, NON_NEGATIVE] = 2.0

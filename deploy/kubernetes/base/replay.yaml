@@ -32,8 +32,9 @@ spec:
           envFrom:
             - configMapRef: {name: dino-settings}
           resources:
-            requests: {cpu: 500m, memory: 1Gi}
-            limits: {cpu: "1", memory: 2Gi}
+            # The default replay of 500,000 transitions holds 3.66 GB once full.
+            requests: {cpu: 500m, memory: 4Gi}
+            limits: {cpu: "1", memory: 5Gi}
           readinessProbe:
             exec: {command: [dino-healthcheck, connected, "7447"]}
             periodSeconds: 10
