@@ -74,7 +74,7 @@ class LearnerSettings:
     """Seconds of wall time from one evaluation round's end (or the start) to the next: greedy episodes on fixed seeds played by one actor, the best round's weights kept in runs/<run>/best/ (0: no evaluation)."""
     eval_episodes: Annotated[int, Range(1, MAX_EVAL_EPISODES)] = 5
     """Episodes per evaluation round."""
-    eval_seed: int = 2000
+    eval_seed: Annotated[int, NON_NEGATIVE] = 2000
     """Episode i of a round is played from game seed eval_seed + i (dino eval's report uses 1000-1019)."""
     eval_max_steps: Annotated[int, AT_LEAST_ONE] = 10_000
     """Each evaluation episode is truncated after this many steps."""
