@@ -81,6 +81,8 @@ class Fleet:
             _dino("secrets", "--run", RUN, "--runs-dir", runs, "--host", f"host{h}",
                   *[a for i in ids + extra for a in ("--actor", i)])
         central = self.star.central
+        # Every service sends over TCP (--shm-mb 0): the namespaces share /dev/shm, and a
+        # shared-memory reference crossing a host's link would stand for the bytes.
         self.procs.start("router", central, "-m", "cli", "router", "--listen", "tcp/0.0.0.0:7447",
                          "--run", RUN, "--users", str(self.secrets / "users"))
         for i in range(self.shards):
@@ -136,7 +138,8 @@ def _figures(fleet: Fleet, a: dict, b: dict, rows: list[dict], weights_bytes: in
     broadcasts = b["row"]["weights_version"] - a["row"]["weights_version"]
     up = [y - x for x, y in zip(a["up"], b["up"])]
     down = [y - x for x, y in zip(a["down"], b["down"])]
-    per_link_steps = steps / fleet.actors  # every actor plays at the same pace
+    per_actor = steps / fleet.actors  # every actor is held to the same pace
+    on_host = [fleet.per_host + int(fleet.browser and h == 1) for h in fleet.ids]
     cpu = {k: b["cpu"][k] - a["cpu"][k] for k in a["cpu"]}
     central_router = cpu["router"] - cpu["router-"]  # "router" counts the host routers too
     lags = [r["policy_lag"] for r in rows if r.get("policy_lag") is not None]
@@ -146,8 +149,8 @@ def _figures(fleet: Fleet, a: dict, b: dict, rows: list[dict], weights_bytes: in
         "stored_per_s": round(stored / seconds, 1),
         "env_steps_per_s": round(steps / seconds, 1),
         "updates_per_s": round((b["row"]["updates"] - a["row"]["updates"]) / seconds, 2),
-        "bytes_per_transition_up": [round(u / (per_link_steps * fleet.per_host + 1e-9), 1)
-                                    for u in up],
+        "bytes_per_transition_up": [round(u / (per_actor * n + 1e-9), 1)
+                                    for u, n in zip(up, on_host)],
         "weights_broadcasts": broadcasts,
         "weights_bytes": weights_bytes,
         "weights_copies_per_link_per_broadcast": [round(d / (broadcasts * weights_bytes), 3)
