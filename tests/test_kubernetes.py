@@ -4,6 +4,9 @@ user of docker-compose.yml and docker/Dockerfile), no password in the repo; then
 real with podman kube play, as far as podman goes.
 """
 import base64
+import copy
+import json
+import os
 import re
 import shutil
 import subprocess
@@ -15,7 +18,7 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from conftest import ROOT
+from conftest import ROOT, wait_for
 
 KUBECTL = shutil.which("kubectl")
 DEPLOY = ROOT / "deploy" / "kubernetes"
@@ -272,3 +275,211 @@ def test_passwords_are_in_the_secrets_alone(deploy, rendered):
             else:
                 assert not any(p in text for p in passwords), f"{name}: {obj['kind']}"
 
+
+# --- Started for real: podman kube play (podman 4.3) ------------------------------------------
+# What podman cannot run, and what the test does in its place:
+# - Services: podman has none. The router's pod joins the test's network under the alias
+#   router, the name the router's Service gives it in a cluster, so tcp/router:7447 reaches it.
+# - StatefulSets: podman plays Pods and Deployments only. Each replica is played as the Pod
+#   its controller would make (replay-0, the pod-index label), on a claim named as the
+#   controller names it (runs-replay-0).
+# - The controllers themselves: nothing replaces a pod that is gone. The test deletes an
+#   actor's pod and plays the Deployment's template again as a pod of a new name, as its
+#   ReplicaSet would; a pod stopped and started again on its claim stands for a rescheduled one.
+# - Secret volumes: podman 4.3 writes their files still base64-encoded (and fails on a volume
+#   without `optional`). Each Secret is handed to its pod as a ConfigMap of the same name,
+#   files and mount, its data decoded.
+# - emptyDir of medium Memory: podman 4.3 makes any emptyDir a volume on disk. Its pods have
+#   a tmpfs /dev/shm of their own, which the test leaves them (and checks).
+# - Readiness probes, fsGroup, seccompProfile and the API token setting are not acted on; a
+#   liveness probe becomes the container's healthcheck, which the test runs.
+THROUGHPUT = re.compile(r"env ([\d.]+) steps/s \((\d+) total\).*?updates [\d.]+/s \((\d+),.*\| actors (\d+)")
+FAST = {"DINO_LOG_INTERVAL_S": "3", "DINO_MIN_SIZE": "300"}  # rows every 3 s, training soon
+
+
+def _podman(*args, check=True, timeout=300) -> subprocess.CompletedProcess:
+    out = subprocess.run(["podman", *map(str, args)], cwd=ROOT, text=True, timeout=timeout,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    if check and out.returncode != 0:
+        pytest.fail(f"podman {' '.join(map(str, args))} exited with {out.returncode}:\n{out.stdout[-4000:]}")
+    return out
+
+
+def _images(objects: list[dict]) -> dict[str, str]:
+    """The image each Dockerfile target is tagged with in the manifests."""
+    return {c["name"]: c["image"] for w in _workloads(objects).values()
+            for c in w["spec"]["template"]["spec"]["containers"]}
+
+
+def _build(images: dict[str, str]) -> None:
+    """docker/Dockerfile's targets under the manifests' tags, as the compose test builds them:
+    from the build cache where it has them, else with this machine's torch wheel."""
+    def build_all() -> bool:
+        return all(_podman("build", "-q", "-f", "docker/Dockerfile", "--target", target,
+                           "--build-arg", "TORCH_INDEX=", "-t", image, ".", check=False,
+                           timeout=1500).returncode == 0 for target, image in images.items())
+    subprocess.run(["bash", "docker/local-context.sh"], cwd=ROOT, check=True)
+    if not build_all():
+        subprocess.run(["bash", "docker/local-context.sh", "--wheel"], cwd=ROOT, check=True)
+        try:
+            assert build_all(), "the images do not build"
+        finally:
+            subprocess.run(["bash", "docker/local-context.sh", "--no-wheel"], cwd=ROOT, check=True)
+
+
+def _as_pods(objects: list[dict]) -> dict[str, list[dict]]:
+    """Per service, what podman kube play is given in place of its workload: the settings,
+    its credentials as a ConfigMap, its claims and its Deployment or Pods."""
+    objects = copy.deepcopy(objects)
+    settings = next(o for o in objects if o["kind"] == "ConfigMap")
+    secrets = {o["metadata"]["name"]: o for o in objects if o["kind"] == "Secret"}
+    claims = {o["metadata"]["name"]: o for o in objects if o["kind"] == "PersistentVolumeClaim"}
+    played = {}
+    for name, workload in _workloads(objects).items():
+        spec = workload["spec"]["template"]["spec"]
+        (service,) = (c["name"] for c in spec["containers"])
+        volumes = {v["name"]: v for v in spec["volumes"]}
+        docs = [settings]
+        for volume in list(volumes.values()):
+            if "secret" in volume:
+                secret = secrets[volume.pop("secret")["secretName"]]
+                volume["configMap"] = {"name": secret["metadata"]["name"]}
+                docs.append({"apiVersion": "v1", "kind": "ConfigMap", "metadata": secret["metadata"],
+                             "data": {k: base64.b64decode(v).decode() for k, v in secret["data"].items()}})
+            elif volume.get("emptyDir", {}).get("medium") == "Memory":
+                del volumes[volume["name"]]
+                for c in spec["containers"]:
+                    c["volumeMounts"] = [m for m in c["volumeMounts"] if m["name"] != volume["name"]]
+        spec["volumes"] = list(volumes.values())
+        for volume in spec["volumes"]:
+            if "persistentVolumeClaim" in volume:
+                docs.append(claims[volume["persistentVolumeClaim"]["claimName"]])
+        if workload["kind"] == "Deployment":
+            docs.append(workload)
+        else:  # a StatefulSet's replicas, as its controller makes them
+            for ordinal in range(workload["spec"]["replicas"]):
+                pod = f"{name}-{ordinal}"
+                labels = {**workload["spec"]["template"]["metadata"]["labels"],
+                          "apps.kubernetes.io/pod-index": str(ordinal),
+                          "statefulset.kubernetes.io/pod-name": pod}
+                pod_volumes = list(spec["volumes"])
+                for template in workload["spec"]["volumeClaimTemplates"]:
+                    claim = f"{template['metadata']['name']}-{pod}"
+                    docs.append({"apiVersion": "v1", "kind": "PersistentVolumeClaim",
+                                 "metadata": {"name": claim}, "spec": template["spec"]})
+                    pod_volumes.append({"name": template["metadata"]["name"],
+                                        "persistentVolumeClaim": {"claimName": claim}})
+                docs.append({"apiVersion": "v1", "kind": "Pod",
+                             "metadata": {"name": pod, "labels": labels},
+                             "spec": {**spec, "hostname": pod, "volumes": pod_volumes}})
+        played[service] = docs
+    return played
+
+
+def _write(path: Path, docs: list[dict]) -> Path:
+    path.write_text(yaml.safe_dump_all(docs))
+    return path
+
+
+@pytest.mark.slow
+@needs_kubectl
+@pytest.mark.skipif(os.geteuid() != 0, reason="podman, apt and debootstrap need root")
+def test_kube_play_trains_scales_replaces_an_actor_and_resumes(tmp_path):
+    subprocess.run(["bash", "scripts/setup-containers.sh"], cwd=ROOT, check=True, timeout=900,
+                   stdout=subprocess.DEVNULL)
+    subprocess.run(["bash", "docker/base-image.sh"], cwd=ROOT, check=True, timeout=600)
+    prefix = f"t{os.getpid()}-"
+    # The deployment, with faster settings and a name prefix of this test: an overlay of
+    # its own, as a user's would be.
+    deploy = with_credentials(tmp_path / "kubernetes")
+    with (deploy / "base" / "settings.env").open("a") as f:
+        f.write("".join(f"{k}={v}\n" for k, v in FAST.items()))
+    (tmp_path / "test").mkdir()
+    (tmp_path / "test" / "kustomization.yaml").write_text(
+        f"resources: [../kubernetes]\nnamePrefix: {prefix}\n")
+    objects = render(tmp_path / "test")
+    _build(_images(objects))
+    actors = next(w for w in _workloads(objects).values() if w["metadata"]["name"] == f"{prefix}actor")
+    actors["spec"]["replicas"] = 2  # what kubectl scale deployment/actor --replicas=2 sets
+    played = _as_pods(objects)
+    files = {name: _write(tmp_path / f"{name}.yaml", docs) for name, docs in played.items()}
+    network = f"{prefix}net"
+    pods = {"router": f"{prefix}router-pod-0", "replay": f"{prefix}replay-0",
+            "learner": f"{prefix}learner-pod-0", "actor": f"{prefix}actor-pod-0"}
+
+    def logs(service: str) -> str:
+        return _podman("logs", f"{pods[service]}-{service}").stdout
+
+    def rows() -> list[tuple[float, ...]]:
+        """(env steps/s, env steps, updates, actors) of every learner log line."""
+        return [tuple(map(float, m.groups())) for m in THROUGHPUT.finditer(logs("learner"))]
+
+    _podman("network", "create", network)
+    try:
+        _podman("kube", "play", "--network", f"{network}:alias=router", files["router"])
+        for service in ("replay", "learner", "actor"):
+            _podman("kube", "play", "--network", network, files[service])
+        running = _podman("ps", "--filter", f"name=^{prefix}", "--format", "{{.Names}}").stdout.split()
+        containers = [c for c in running if not c.endswith("-infra")]
+        assert len(containers) == 5, running  # router, replay, learner, 2 actors
+
+        trained = wait_for(lambda: [r for r in rows() if r[2] > 0 and r[3] == 2], timeout_s=240, every_s=3)
+        assert trained, f"no updates with 2 actors:\n{logs('learner')[-3000:]}"
+        metrics = Path(_podman("volume", "inspect", "--format", "{{.Mountpoint}}",
+                               f"{prefix}learner-runs").stdout.strip()) / "dino" / "metrics.jsonl"
+
+        # As the manifests say: the images' user, the limits, the probes, /dev/shm in memory.
+        for ctr in containers:
+            assert _podman("exec", ctr, "id", "-u").stdout.split() == ["10001"], ctr
+            healthy = wait_for(lambda: _podman("healthcheck", "run", ctr, check=False).returncode == 0,
+                               timeout_s=60, every_s=3)
+            assert healthy, f"{ctr}: its liveness probe fails"
+        limits = {c["name"]: c["resources"]["limits"]["memory"] for w in _workloads(objects).values()
+                  for c in w["spec"]["template"]["spec"]["containers"]}
+        assert _podman("inspect", "--format", "{{.HostConfig.Memory}}", f"{pods['learner']}-learner"
+                       ).stdout.strip() == str(int(limits["learner"][:-2]) << 30)
+        assert _podman("exec", f"{pods['actor']}-actor", "stat", "-f", "-c", "%T", "/dev/shm"
+                       ).stdout.strip() == "tmpfs"
+        print(_podman("stats", "--no-stream", "--format", "{{.Name}} {{.MemUsage}} {{.CPUPerc}}",
+                      *containers).stdout)
+
+        # An actor's pod is deleted; its ReplicaSet would make a new one of the Deployment's
+        # template, with a new name: a new actor id, which joins the run.
+        _podman("pod", "rm", "-f", "-t", "0", pods["actor"])
+        new_actor = f"{prefix}actor-replaced"
+        template = actors["spec"]["template"]
+        replacement = [d for d in played["actor"] if d["kind"] != "Deployment"] + [
+            {"apiVersion": "v1", "kind": "Pod", "metadata": {**template["metadata"], "name": new_actor},
+             "spec": next(d for d in played["actor"] if d["kind"] == "Deployment")["spec"]["template"]["spec"]}]
+        before = json.loads(metrics.read_text().splitlines()[-1])
+        _podman("kube", "play", "--network", network, _write(tmp_path / "replacement.yaml", replacement))
+
+        def rejoined():
+            row = json.loads(metrics.read_text().splitlines()[-1])
+            return row if (new_actor in row["actor_policy_versions"] and row["actors_alive"] == 2
+                           and row["transitions"] > before["transitions"] + 300
+                           and row["updates"] > before["updates"]) else None
+        assert wait_for(rejoined, timeout_s=180, every_s=2), metrics.read_text().splitlines()[-1]
+
+        # The replay's and the learner's pods stopped and started on their claims, as when
+        # rescheduled: each goes on from its snapshot or checkpoint.
+        for service, grace in (("replay", 60), ("learner", 15)):
+            _podman("pod", "stop", "-t", grace, pods[service])
+            _podman("pod", "start", pods[service])
+        resumed = wait_for(lambda: re.search(r"replay resumed (\d+) transitions", logs("replay")),
+                           timeout_s=180, every_s=2)
+        assert resumed and int(resumed[1]) > 0, logs("replay")[-2000:]
+        back = wait_for(lambda: re.search(r"learner resumed: .*?updates (\d+)", logs("learner")),
+                        timeout_s=180, every_s=2)
+        assert back and int(back[1]) >= before["updates"], logs("learner")[-2000:]
+        steps = len(rows())
+        assert wait_for(lambda: len(rows()) > steps + 2 and rows()[-1][2] > int(back[1]), timeout_s=120,
+                        every_s=3), f"no training after the restart:\n{logs('learner')[-2000:]}"
+    finally:
+        left = _podman("pod", "ps", "-q", "--filter", f"name=^{prefix}", check=False).stdout.split()
+        if left:
+            _podman("pod", "rm", "-f", "-t", "5", *left, check=False)
+        volumes = _podman("volume", "ls", "-q", "--filter", f"name={prefix}", check=False).stdout.split()
+        if volumes:
+            _podman("volume", "rm", "-f", *volumes, check=False)
+        _podman("network", "rm", "-f", network, check=False)
