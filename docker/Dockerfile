@@ -4,12 +4,15 @@
 #   docker build -f docker/Dockerfile --target actor -t dino/actor .
 # Debian bookworm and its python3 (3.11). torch is the CPU build: from the PyTorch CPU index
 # (build arg TORCH_INDEX), or from a wheel in docker/local/ (docker/local-context.sh --wheel
-# puts this machine's there; then TORCH_INDEX="" needs no PyTorch index). The images keep no
+# puts this machine's there; then TORCH_INDEX="" needs no PyTorch index). TORCH_BUILD=cuda
+# takes PyPI's own Linux wheel instead, the CUDA build, for a learner on a GPU (with
+# TORCH_INDEX="", so that no +cpu wheel is offered). The images keep no
 # compiler, no pip, no apt lists and no pip cache, and run as the unprivileged user dino.
 #
 # Layers, largest first, are shared: replay, learner and actor all stand on torch-runtime;
 # the project's sources are the last, small layer, so a code change rebuilds only that.
 ARG DEBIAN=debian:bookworm-slim
+ARG TORCH_BUILD=cpu
 
 # --- what every image runs on: python3, tini as PID 1 (it reaps Chromium's children), a user
 FROM ${DEBIAN} AS runtime
@@ -25,8 +28,9 @@ RUN apt-get update \
 FROM runtime AS requirements
 WORKDIR /src
 COPY pyproject.toml docker/requirements.py ./
+ARG TORCH_BUILD
 RUN python3 requirements.py eclipse-zenoh msgpack numpy zstandard > router.txt \
-    && python3 requirements.py --cpu-torch > torch.txt \
+    && python3 requirements.py --torch "$TORCH_BUILD" > torch.txt \
     && python3 requirements.py > all.txt
 
 # --- the router's packages (`dino router` imports no service): Zenoh and the message codec
@@ -43,8 +47,9 @@ RUN --mount=type=bind,source=docker/local,target=/local \
     if [ -f /local/ca-bundle.pem ]; then export PIP_CERT=/local/ca-bundle.pem; fi \
     && pip install -r router.txt
 
-# --- the services' packages: torch's CPU build (pinned as +cpu: the CUDA build never matches),
-# without its C++ headers, C++ tests and protoc, which only building extensions needs
+# --- the services' packages: torch's CPU build (pinned as +cpu: the CUDA build never matches;
+# TORCH_BUILD=cuda, PyPI's), without its C++ headers, C++ tests and protoc, which only
+# building extensions needs
 FROM venv-router AS venv-torch
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 COPY --from=requirements /src/torch.txt /src/all.txt ./
@@ -55,6 +60,12 @@ RUN --mount=type=bind,source=docker/local,target=/local \
     && torch=$(python3 -c 'import importlib.util as u; print(u.find_spec("torch").submodule_search_locations[0])') \
     && rm -rf "$torch/include" "$torch/test" \
     && find "$torch/bin" -type f ! -name torch_shm_manager -delete
+# The build asked for and no other: a +cpu wheel also meets the cuda build's pin.
+ARG TORCH_BUILD
+RUN python3 -c 'import sys, torch; cuda = torch.version.cuda is not None; \
+sys.exit(0 if cuda == (sys.argv[1] == "cuda") else f"torch {torch.__version__} is not its {sys.argv[1]} build \
+(TORCH_BUILD=cuda needs TORCH_INDEX=, no torch wheel in docker/local/, and --no-cache after a build \
+that had one)")' "$TORCH_BUILD"
 
 # --- the project itself: sources only
 FROM scratch AS app

@@ -2,7 +2,8 @@
 
     requirements.py                  every dependency
     requirements.py NAME...          only the named ones (the router's small set)
-    requirements.py --cpu-torch      only torch, pinned to its CPU build (version +cpu)
+    requirements.py --torch cpu      only torch, pinned to its CPU build (version +cpu)
+    requirements.py --torch cuda     only torch, pinned to PyPI's own Linux wheel, its CUDA build
 """
 import re
 import sys
@@ -17,11 +18,13 @@ def name(req: str) -> str:
 
 
 args = sys.argv[1:]
-if args == ["--cpu-torch"]:
+if args[:1] == ["--torch"]:
+    if args[1:] not in (["cpu"], ["cuda"]):
+        sys.exit(f"requirements.py: --torch takes cpu or cuda, got {args[1:]}")
     torch = next(d for d in deps if name(d) == "torch")
     if "==" not in torch:
         sys.exit(f"requirements.py: torch must be pinned with == in pyproject.toml, got {torch!r}")
-    print(torch.replace(" ", "") + "+cpu")
+    print(torch.replace(" ", "") + ("+cpu" if args[1] == "cpu" else ""))
 else:
     wanted = {a.lower() for a in args}
     missing = wanted - {name(d) for d in deps}
