@@ -1,6 +1,6 @@
 """The soak, as a test: kill -9 of a random service (actor, replay, learner, router) every
 16 s of a training `dino up` (bench/soak.py, shorter): no chunk lost, at most a second of
-inserts lost per replay kill, nothing stored twice."""
+inserts lost per replay kill, nothing stored twice; the replay in 2 shards."""
 import pytest
 
 from bench.soak import SERVICES, soak
@@ -9,9 +9,10 @@ pytestmark = pytest.mark.slow
 
 
 def test_nothing_accepted_is_lost_while_services_are_killed_at_random(tmp_path):
-    # Checkpoints every 5 s: a killed learner's counters go on from at most 5 s before.
-    figures = soak(tmp_path, seconds=130, every_s=16, actors=1, seed=1,
-                   flags=["--checkpoint-interval-s", "5"])
+    # Checkpoints every 5 s: a killed learner's counters go on from at most 5 s before. The
+    # replay in 2 shards, an actor each: a replay kill is one shard's.
+    figures = soak(tmp_path, seconds=130, every_s=16, actors=2, seed=1,
+                   flags=["--checkpoint-interval-s", "5", "--replay-shards", "2"])
     print("figures:", figures)
     assert all(figures["kills"][name] >= 1 for name in SERVICES), figures["kills"]
     assert figures["replay_restarts"] == figures["kills"]["replay"]
