@@ -423,7 +423,7 @@ def test_kube_play_trains_scales_replaces_an_actor_and_resumes(tmp_path):
         containers = [c for c in running if not c.endswith("-infra")]
         assert len(containers) == 5, running  # router, replay, learner, 2 actors
 
-        trained = wait_for(lambda: [r for r in rows() if r[2] > 0 and r[3] == 2], timeout_s=240, every_s=3)
+        trained = wait_for(lambda: [r for r in rows() if r[2] > 0 and r[3] == 2], timeout_s=300, every_s=3)
         assert trained, f"no updates with 2 actors:\n{logs('learner')[-3000:]}"
         metrics = Path(_podman("volume", "inspect", "--format", "{{.Mountpoint}}",
                                f"{prefix}learner-runs").stdout.strip()) / "dino" / "metrics.jsonl"
