@@ -8,12 +8,13 @@ import socket
 import sys
 from pathlib import Path
 
-from proto.access import (ROLES, SHARED_ACTOR, TLS, USERS, CredentialsError, actor_user,
+from proto.access import (HOSTS, ROLES, SHARED_ACTOR, TLS, USERS, CredentialsError, actor_user,
                           ensure_secrets, ensure_tls, read_users, secrets_dir)
 
 KUSTOMIZATION = "kustomization.yaml"
 # The Secret of each credentials file, by the names deploy/kubernetes/base's workloads mount.
 SECRET_NAMES = {USERS: "dino-router", **{role: f"dino-{role}" for role in ROLES}}
+HOST_SECRET = "dino-host-{}"  # a host folder's files, for deploy/kubernetes/node-routers
 
 
 def add_flags(parser: argparse.ArgumentParser) -> None:
@@ -38,7 +39,8 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kustomize", action="store_true",
                         help="also write kustomization.yaml beside them: a kustomize Component "
                              "that makes each role's file a Secret of its own (deploy/kubernetes "
-                             "takes deploy/kubernetes/secrets)")
+                             "takes deploy/kubernetes/secrets), and one in each host folder "
+                             "(deploy/kubernetes/node-routers takes hosts/nodes)")
     parser.add_argument("--owner", default="", metavar="UID[:GID]",
                         help="give the files to this user, the one the containers run as "
                              "(10001 for docker/Dockerfile's images); needs root")
@@ -76,14 +78,31 @@ def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.kustomize:
         print(f"kustomize makes the Secrets {', '.join(SECRET_NAMES.values())} of "
               f"{folder / KUSTOMIZATION} (kubectl apply -k deploy/kubernetes)")
+        for host in _host_folders(folder):
+            print(f"and a Secret {HOST_SECRET.format('<file>')} of each file of {host} "
+                  f"({host / KUSTOMIZATION}; kubectl apply -k deploy/kubernetes/node-routers "
+                  f"takes hosts/nodes)")
     return 0
 
 
+def _host_folders(folder: Path) -> list[Path]:
+    return sorted(p for p in (folder / HOSTS).glob("*") if p.is_dir())
+
+
 def write_kustomization(folder: Path) -> None:
-    """A kustomize Component of one Secret per role, each holding that role's file only."""
-    lines = ["# Written by dino secrets --kustomize: the files beside it as Secrets, one per role.",
+    """A kustomize Component of one Secret per role, each holding that role's file only;
+    in each host folder, one of a Secret per file there (its router's, users, its actors')."""
+    _write_component(folder, SECRET_NAMES, "one per role")
+    for host in _host_folders(folder):
+        files = sorted(p.name for p in host.iterdir()
+                       if p.is_file() and p.name != KUSTOMIZATION and not p.name.endswith(".tmp"))
+        _write_component(host, {f: HOST_SECRET.format(f) for f in files}, "one per file")
+
+
+def _write_component(folder: Path, secrets: dict[str, str], which: str) -> None:
+    lines = [f"# Written by dino secrets --kustomize: the files beside it as Secrets, {which}.",
              "apiVersion: kustomize.config.k8s.io/v1alpha1", "kind: Component",
              "secretGenerator:"]
-    for file, name in SECRET_NAMES.items():
+    for file, name in secrets.items():
         lines += [f"  - name: {name}", f"    files: [{file}]"]
     (folder / KUSTOMIZATION).write_text("\n".join(lines) + "\n")

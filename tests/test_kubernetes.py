@@ -22,13 +22,21 @@ from conftest import ROOT, wait_for
 
 KUBECTL = shutil.which("kubectl")
 DEPLOY = ROOT / "deploy" / "kubernetes"
-DEPLOYMENTS = {"cpu": ".", "gpu": "gpu"}  # what kubectl apply -k takes, under deploy/kubernetes
+# What kubectl apply -k takes, under deploy/kubernetes. Podman kube play runs no DaemonSets:
+# node-routers is rendered and checked here, not started.
+DEPLOYMENTS = {"cpu": ".", "gpu": "gpu", "nodes": "node-routers"}
 # The oldest Kubernetes minor still maintained upstream and the newest the schemas know.
 KUBERNETES_VERSIONS = ("1.35.0", "1.37.0")
-WORKLOADS = ("Deployment", "StatefulSet")
+WORKLOADS = ("Deployment", "StatefulSet", "DaemonSet")
 VERSION = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
 # How each deployment tags each image: the project's version, the CUDA learner's "-cuda".
-TAGS = {"cpu": {}, "gpu": {"learner": f"{VERSION}-cuda"}}
+TAGS = {"cpu": {}, "gpu": {"learner": f"{VERSION}-cuda"}, "nodes": {}}
+# The compose service each workload is, where the names differ: a node's router is compose's
+# host-router, probed as the run's router is (on the node's network, a check of connections
+# to 7447 would count every pod's there).
+SERVICE = {"node-router": "host-router"}
+PROBED_AS = {"node-router": "router"}
+ENDPOINTS = ("DINO_ROUTER", "DINO_LISTEN", "DINO_CONNECT")
 CREDENTIAL = re.compile(r"\b(?:users|learner|replay|actor(?:\.[\w.-]+)?):[\w-]{16,}")
 
 needs_kubectl = pytest.mark.skipif(KUBECTL is None, reason="kubectl (for kubectl kustomize) is not installed")
@@ -39,7 +47,7 @@ def with_credentials(dest: Path) -> Path:
     says (the repo's copy has none)."""
     shutil.copytree(DEPLOY, dest, ignore=shutil.ignore_patterns("secrets"))
     out = subprocess.run([sys.executable, "-m", "cli", "secrets", "--dir", str(dest / "secrets"),
-                          "--kustomize"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                          "--host", "nodes", "--kustomize"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     return dest
 
@@ -92,9 +100,19 @@ def _value(env: dict, settings: dict) -> str:
         assert source["configMapKeyRef"]["name"] == settings["metadata"]["name"], env
         return settings["data"][source["configMapKeyRef"]["key"]]
     if "fieldRef" in source:
-        assert source["fieldRef"]["fieldPath"] == "metadata.labels['apps.kubernetes.io/pod-index']"
+        path = source["fieldRef"]["fieldPath"]
+        if path == "metadata.name":  # the pod's own name, as the path names it
+            return path
+        assert path == "metadata.labels['apps.kubernetes.io/pod-index']"
         return "0"
     return env["value"]
+
+
+def _secret_names(volume: dict) -> list[str]:
+    """The Secrets a volume holds files of: its own, or its projected sources'."""
+    if "secret" in volume:
+        return [volume["secret"]["secretName"]]
+    return [source["secret"]["name"] for source in volume["projected"]["sources"]]
 
 
 def _seconds(text: str) -> int:
@@ -111,7 +129,9 @@ def test_each_deployment_renders_the_whole_stack(rendered):
             ("ConfigMap", "dino-settings"), ("Deployment", "actor"), ("Deployment", "learner"),
             ("Deployment", "router"), ("PersistentVolumeClaim", "learner-runs"),
             ("Secret", "dino-actor"), ("Secret", "dino-learner"), ("Secret", "dino-replay"),
-            ("Secret", "dino-router"), ("Service", "router"), ("StatefulSet", "replay")]), name
+            ("Secret", "dino-router"), ("Service", "router"), ("StatefulSet", "replay"),
+            *([("DaemonSet", "node-router"), ("Secret", "dino-host-actor"), ("Secret", "dino-host-router"),
+               ("Secret", "dino-host-users")] if name == "nodes" else [])]), name
         # One credentials file per Secret: each service gets its own and nothing else.
         for secret in (o for o in objects if o["kind"] == "Secret"):
             assert len(secret["data"]) == 1, secret["metadata"]["name"]
@@ -148,9 +168,10 @@ def test_every_container_follows_the_compose_stack(rendered):
         claims = {o["metadata"]["name"] for o in objects if o["kind"] == "PersistentVolumeClaim"}
         for name, workload in _workloads(objects).items():
             where = f"{deployment}: {name}"
+            service = SERVICE.get(name, name)
             pod = workload["spec"]["template"]["spec"]
             (container,) = pod["containers"]
-            assert container["name"] == name and name in compose, where
+            assert container["name"] == name and service in compose, where
             assert not pod.get("automountServiceAccountToken", True), f"{where}: API token"
             security = pod["securityContext"]
             assert security["runAsNonRoot"] and (security["runAsUser"], security["runAsGroup"]) == (uid, gid), where
@@ -166,10 +187,10 @@ def test_every_container_follows_the_compose_stack(rendered):
                 assert resources["requests"]["cpu"] == "1", where
 
             image, _, tag = container["image"].rpartition(":")
-            assert image == _default(compose[name]["image"]).rpartition(":")[0], where
+            assert image == _default(compose[service]["image"]).rpartition(":")[0], where
             assert tag == TAGS[deployment].get(name, VERSION), f"{where}: {container['image']}"
 
-            check = compose[name]["healthcheck"]
+            check = compose[PROBED_AS.get(name, service)]["healthcheck"]
             for probe in ("readinessProbe", "livenessProbe"):
                 assert container[probe]["exec"]["command"] == check["test"][1:], f"{where}: {probe}"
             live = container["livenessProbe"]
@@ -182,7 +203,12 @@ def test_every_container_follows_the_compose_stack(rendered):
             env = {e["name"]: _value(e, settings_map) for e in container["env"]}
             assert [s["configMapRef"]["name"] for s in container["envFrom"]] == [
                 settings_map["metadata"]["name"]], where
-            wanted = _compose_env(name)
+            wanted = _compose_env(service)
+            if pod.get("hostNetwork"):  # the node's network: its own endpoints, its pods' ids
+                wanted = {k: None if k in ENDPOINTS else v for k, v in wanted.items()}
+                if "DINO_ID" in env:
+                    assert env["DINO_ID"] == "metadata.name", f"{where}: the pod's name is its id"
+                    wanted["DINO_ID"] = None
             assert set(env) <= set(wanted), f"{where}: not compose's {set(env) - set(wanted)}"
             given = {**settings, **env}
             for var, value in wanted.items():
@@ -191,8 +217,8 @@ def test_every_container_follows_the_compose_stack(rendered):
 
             volumes = {v["name"]: v for v in pod["volumes"]}
             mounts = {m["mountPath"]: m["name"] for m in container["volumeMounts"]}
-            credentials = volumes[mounts["/run/secrets"]]["secret"]["secretName"]
-            assert credentials.startswith(f"dino-{'router' if name == 'router' else name}-"), where
+            credentials = {s.rsplit("-", 1)[0] for s in _secret_names(volumes[mounts["/run/secrets"]])}
+            assert credentials & {f"dino-{service}", f"dino-host-{service}"}, f"{where}: {credentials}"
             if "DINO_RUNS_DIR" in wanted:  # the replay's and the learner's runs are kept
                 runs = mounts[wanted["DINO_RUNS_DIR"]]
                 templates = [t["metadata"]["name"] for t in workload["spec"].get("volumeClaimTemplates", [])]
@@ -212,6 +238,50 @@ def test_the_gpu_learner_asks_for_a_gpu(rendered):
     assert {"name": "DINO_DEVICE", "value": "auto"} in container["env"]
     assert any(t["key"] == "nvidia.com/gpu" for t in pod["tolerations"])
     assert "nvidia.com/gpu" not in str(cpu["learner"])
+
+
+@needs_kubectl
+def test_the_actors_of_a_node_use_its_router(rendered):
+    """node-routers: a router per node on the node's loopback, linked to the router Service;
+    the actors on the node's network connect to it; the run's router knows its host's users.
+    (Podman kube play runs no DaemonSets, so this overlay is checked rendered only.)"""
+    workloads = _workloads(rendered["nodes"])
+    daemon = workloads["node-router"]
+    assert daemon["kind"] == "DaemonSet"
+    node = daemon["spec"]["template"]["spec"]
+    (router,) = node["containers"]
+    env = {e["name"]: e["value"] for e in router["env"]}
+    assert env["DINO_LISTEN"] == "tcp/127.0.0.1:7447"
+    service = next(o for o in rendered["nodes"] if o["kind"] == "Service")
+    assert env["DINO_CONNECT"] == f"tcp/{service['metadata']['name']}:{service['spec']['ports'][0]['port']}"
+    central = workloads["router"]["spec"]["template"]["spec"]
+    for field in ("securityContext", "automountServiceAccountToken"):
+        assert node[field] == central[field], field
+    for field in ("image", "securityContext", "resources", "readinessProbe", "livenessProbe"):
+        assert router[field] == central["containers"][0][field], field
+    files = {s["secret"]["name"].rsplit("-", 1)[0]: s["secret"]["items"]
+             for s in node["volumes"][0]["projected"]["sources"]}
+    assert files == {"dino-host-users": [{"key": "users", "path": "host_users"}],
+                     "dino-host-router": [{"key": "router", "path": "host_router"}]}
+    assert (env["DINO_USERS"], env["DINO_CREDENTIALS"]) == ("/run/secrets/host_users", "/run/secrets/host_router")
+    # The run's router reads hosts/nodes/users beside its users file (proto.access.host_users).
+    sources = central["volumes"][0]["projected"]["sources"]
+    assert {"key": "users", "path": "hosts/nodes/users"} in sources[1]["secret"]["items"]
+
+    actors = workloads["actor"]["spec"]["template"]["spec"]
+    assert node["hostNetwork"] and actors["hostNetwork"]
+    assert node["dnsPolicy"] == actors["dnsPolicy"] == "ClusterFirstWithHostNet"
+    (actor,) = actors["containers"]
+    actor_env = {e["name"]: e.get("value") or e["valueFrom"]["fieldRef"]["fieldPath"] for e in actor["env"]}
+    assert actor_env["DINO_ROUTER"] == env["DINO_LISTEN"]
+    assert actor_env["DINO_ID"] == "metadata.name"  # the node's hostname is every actor's there
+    assert actors["volumes"][0]["secret"]["secretName"].startswith("dino-host-actor-")
+    # Nothing else is on the node's network, nor changed but the router's credentials.
+    others = {n: w for n, w in workloads.items() if n not in ("node-router", "actor")}
+    assert not any(w["spec"]["template"]["spec"].get("hostNetwork") for w in others.values())
+    cpu = _workloads(rendered["cpu"])
+    assert {n: w for n, w in others.items() if n != "router"} == {
+        n: w for n, w in cpu.items() if n not in ("router", "actor")}
 
 
 def literal_secrets(folder: Path, files: list[str]) -> list[str]:
@@ -265,7 +335,7 @@ def test_no_manifest_in_the_repo_carries_a_secret(tmp_path):
 @needs_kubectl
 def test_passwords_are_in_the_secrets_alone(deploy, rendered):
     passwords = [(deploy / "secrets" / f).read_text().strip().partition(":")[2]
-                 for f in ("users", "learner", "replay", "actor")]
+                 for f in ("users", "learner", "replay", "actor", "router.nodes")]
     for name, objects in rendered.items():
         for obj in objects:
             text = yaml.safe_dump(obj)
