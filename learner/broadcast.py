@@ -18,7 +18,7 @@ from . import checkpoint
 log = logging.getLogger("learner")
 
 NOT_FINITE_LOG_EVERY_S = 10.0
-RECENT = 4  # versions kept encoded: an evaluation round names the one it played
+RECENT = 4  # versions kept encoded, for an evaluation round to hold the ones it may play
 
 
 class WeightsBroadcaster:

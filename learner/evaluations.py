@@ -26,6 +26,11 @@ from .settings import LearnerSettings
 
 log = logging.getLogger("learner")
 
+PINNED = 4
+"""Weights versions held for a pending round, from the one it asks for on: the actor plays
+that one, or a newer one if it had not arrived, and a round outlasts the broadcaster's few
+recent versions."""
+
 
 FIELDS = ("eval_round", "eval_actor", "eval_weights_version", "eval_episodes", "eval_score_mean",
           "eval_score_std", "eval_score_min", "eval_score_max", "eval_length_mean", "eval_at_cap",
@@ -65,6 +70,7 @@ class Evaluations:
         self._results: queue.SimpleQueue[Evaluation] = queue.SimpleQueue()
         self._next = time.monotonic() + settings.eval_interval_s
         self._send: Callable[[EvalRequest], None] | None = None
+        self._pinned: dict[int, bytes] = {}  # the pending round's candidate weights, by version
 
     def attach(self, session: zenoh.Session, keys: Keys, rejections: Rejections) -> None:
         """Answers come from every actor's key; a request goes to its actor's own."""
@@ -92,6 +98,8 @@ class Evaluations:
         the figures of a round answered now, with ``best`` True if it became the best.
         ``payload_of(version)`` gives the encoded weights of a recent version, or None."""
         answered = self._answer(now, payload_of)
+        if self._pending is not None and len(self._pinned) < PINNED and version not in self._pinned:
+            self._pin(version, payload_of)
         if self._pending is not None:
             request, _, asked = self._pending
             if request.actor not in alive or now - asked > self.settings.eval_timeout_s:
@@ -101,19 +109,26 @@ class Evaluations:
                             "left" if request.actor not in alive else
                             f"did not answer in {self.settings.eval_timeout_s:.0f} s",
                             self.abandoned)
-                self._pending = None
+                self._pending, self._pinned = None, {}
                 self._next = now
         if self._pending is None and self.enabled and now >= self._next and alive:
-            self._ask(min(alive), version, now)
+            self._ask(min(alive), version, now, payload_of)
         return answered
 
-    def _ask(self, actor: str, version: int, now: float) -> None:
+    def _pin(self, version: int, payload_of) -> None:
+        payload = payload_of(version)
+        if payload is not None:
+            self._pinned[version] = payload
+
+    def _ask(self, actor: str, version: int, now: float, payload_of) -> None:
         s = self.settings
         self.round += 1
         request = EvalRequest(actor, self.round, version, s.eval_seed, s.eval_episodes,
                               s.eval_max_steps)
         self._send(request)
         self._pending = (request, time.time(), now)
+        self._pinned = {}
+        self._pin(version, payload_of)
 
     def _answer(self, now: float, payload_of) -> dict | None:
         answered = None
@@ -128,7 +143,9 @@ class Evaluations:
             self._pending = None
             self._next = now + self.settings.eval_interval_s
             answered = summarize(result, pending[1], time.time())
-            answered["best"] = self._keep_if_best(answered, payload_of(result.policy_version))
+            played = self._pinned.pop(result.policy_version, None) or payload_of(result.policy_version)
+            self._pinned = {}
+            answered["best"] = self._keep_if_best(answered, played)
             self.latest = answered
 
     def _keep_if_best(self, figures: dict, payload: bytes | None) -> bool:

@@ -85,12 +85,27 @@ def test_a_round_whose_actor_leaves_or_never_answers_is_given_up_and_a_late_answ
     assert ev.counters()["eval_round"] is None and ev.best is None
 
 
-def test_weights_no_longer_held_are_not_kept_as_the_best(tmp_path):
+def test_a_round_keeps_the_weights_it_played_however_many_versions_came_since(tmp_path):
+    """The broadcaster holds a few recent versions only (``recent``): the round's are held
+    from its asking, the one it asked for and the next ones (an actor that had not got it
+    plays a newer one); a version held by neither is not kept."""
+    def recent(now_version):
+        return lambda v: _payload(v) if now_version - 4 < v <= now_version else None
+
     ev, sent = _schedule(tmp_path)
-    ev.tick(ev._next, {"a"}, 5, _payload)
-    ev.on_result(_answer(sent[-1], [50] * 3, [100] * 3))
-    assert ev.tick(ev._next, {"a"}, 9, lambda v: None)["best"] is False
-    assert not (tmp_path / "best").exists()
+    now = ev._next
+    ev.tick(now, {"a"}, 5, recent(5))
+    for version in range(6, 40):  # a long round: 34 versions published while it plays
+        ev.tick(now + 1, {"a"}, version, recent(version))
+    ev.on_result(_answer(sent[-1], [50] * 3, [100] * 3, version=6))
+    assert ev.tick(now + 2, {"a"}, 40, recent(40))["best"] is True
+    assert decode((tmp_path / "best" / "weights.msgpack").read_bytes(), Weights).version == 6
+    ev.tick(ev._next, {"a"}, 41, recent(41))
+    for version in range(42, 60):
+        ev.tick(ev._next + 1, {"a"}, version, recent(version))
+    ev.on_result(_answer(sent[-1], [90] * 3, [100] * 3, version=50))  # never held for it
+    assert ev.tick(ev._next + 2, {"a"}, 60, recent(60))["best"] is False
+    assert decode((tmp_path / "best" / "weights.msgpack").read_bytes(), Weights).version == 6
 
 
 def test_a_resumed_run_counts_its_rounds_on_and_keeps_its_best(tmp_path):
