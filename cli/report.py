@@ -8,6 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from report import seeds
 from report.results import Run, run_folders
 from report.tables import write_readme_table, write_report
 
@@ -23,11 +24,26 @@ def add_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--readme", metavar="PATH",
                         help="also rewrite the short results table between <!-- results --> and "
                              "<!-- /results --> in this file (README.md)")
+    parser.add_argument("--ship", action="store_true",
+                        help="first make results/best (--policy best) the kept agent of the best "
+                             "seed of the default configuration, by its own evaluation; its "
+                             "weights are read where its eval.json found them (runs/<run>/best)")
+
+
+def ship(runs: list[Run]) -> None:
+    chosen = seeds.choose(runs)
+    if chosen is None:
+        raise ValueError("no run of the default configuration has evaluated while training and "
+                         "been evaluated: nothing to ship (run scripts/experiment.sh first)")
+    done = "now holds" if seeds.ship(chosen) else "already holds"
+    print(f"results/best {done} {chosen.name}'s kept agent")
 
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         runs = [Run.load(path) for path in run_folders(args.runs)]
+        if args.ship:
+            ship(runs)
         if args.readme:
             write_readme_table(runs, Path(args.readme))
     except (OSError, ValueError, KeyError) as exc:

@@ -13,7 +13,7 @@ import numpy as np
 
 from cli.presets import DEFAULT
 
-from . import collapse, evaluations
+from . import collapse, evaluations, seeds
 from .results import Run, defaults, group, seed_std
 
 PAPER_ALGOS = ("dqn", "ddqn", "esarsa")
@@ -370,6 +370,7 @@ def write_report(runs: list[Run], out: Path) -> Path:
         "## Where the agent dies", deaths_table(runs),
         "## After a long episode", collapse_table(runs),
         "## Evaluation while training", evaluations.table(runs),
+        f"## Learning that holds: {seeds.SEEDS} seeds of the default `dino up`", seeds.table(runs),
         "## Figures",
         *[f"![{title}]({rel}/{name})\n\n*{title}*" for name, title in figures],
     ]

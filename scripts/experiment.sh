@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One run of the results: train (or carry on) with dino up, evaluate its kept agent (the best
 # evaluation round's weights, best/; the final weights of a run that evaluated none) on the
-# 20 seeded episodes every run is judged on, and keep what the report needs in results/.
+# 20 seeded episodes every run is judged on, keep what the report needs in results/, and
+# regenerate the report (shipping the best default seed's kept agent as results/best).
 #   bash scripts/experiment.sh RUN_ID [dino up flags...]
 # Give a budget (--total-env-steps N or --duration-s S). A run whose checkpoint is there is
 # continued (--resume), for what is left of its budget: S less the training time its
@@ -52,3 +53,5 @@ mkdir -p "results/$run"
 cp "runs/$run/metrics.jsonl" "runs/$run/episodes.jsonl" "runs/$run/run.json" \
     "runs/$run/eval.json" "results/$run/"
 echo "experiment: $run kept in results/$run"
+# The shipped agent is the best seed of the default configuration by its own evaluation.
+"$dino" report results/ --readme README.md --ship

@@ -46,8 +46,8 @@ def _run(root, name, algo, seed, best_score, n_episodes=40, eval_mean=None, wind
         "machine": {"cpu": "test"}, "started": "2026-12-16",
         "settings": _settings(preset, algo, seed, replay, **learner)}]}))
     if eval_mean is not None:
-        results = [{"score": eval_mean + d_, "steps": 100, "truncated": False, "speed": 9.0,
-                    "obstacle": "CACTUS_LARGE"} for d_ in (-10, 10)]
+        results = [{"score": eval_mean + d_, "steps": 100, "truncated": i < capped, "speed": 9.0,
+                    "obstacle": "CACTUS_LARGE"} for i, d_ in enumerate((-10, 10))]
         (d / "eval.json").write_text(json.dumps({
             "score_mean": eval_mean, "score_std": 10.0, "score_max": eval_mean + 10,
             "score_min": eval_mean - 10, "episodes": 2, "truncated": capped,
@@ -221,14 +221,11 @@ def test_what_the_replay_held_around_the_first_long_episode(tmp_path):
         in (tmp_path / "out.md").read_text()
 
 
-def test_evaluation_while_training_rounds_and_the_time_to_solve(tmp_path):
-    from report.evaluations import rounds, table, time_to_solve
-    from report.results import Run
-
-    d = _run(tmp_path, "eval-0", "ddqn", 0, 900, windows=12, preset="best", eval_mean=30_000)
+def _rounds(d, answered):
+    """Write evaluation rounds (number, at the row's index, score mean, episodes at the cap of
+    5) into the run's metrics: each row repeats the newest round answered before it."""
     rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
-    answered = [(1, 3.0, 400.0, 0), (2, 5.0, 9_000.0, 3), (3, 8.0, 12_786.0, 5)]
-    for row in rows:  # each row repeats the newest round answered before it
+    for row in rows:
         done = [a for a in answered if 1000.0 + 10 * a[1] <= row["time"]]
         row.update(dict.fromkeys(("eval_round", "eval_time", "eval_score_mean", "eval_at_cap",
                                   "eval_episodes", "eval_max_steps")))
@@ -237,6 +234,14 @@ def test_evaluation_while_training_rounds_and_the_time_to_solve(tmp_path):
             row.update(eval_round=number, eval_time=1000.0 + 10 * at, eval_score_mean=mean,
                        eval_at_cap=cap, eval_episodes=5, eval_max_steps=10_000)
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_evaluation_while_training_rounds_and_the_time_to_solve(tmp_path):
+    from report.evaluations import rounds, table, time_to_solve
+    from report.results import Run
+
+    d = _run(tmp_path, "eval-0", "ddqn", 0, 900, windows=12, preset="best", eval_mean=30_000)
+    _rounds(d, [(1, 3.0, 400.0, 0), (2, 5.0, 9_000.0, 3), (3, 8.0, 12_786.0, 5)])
     run = Run.load(d)
     got = rounds(run)
     assert [r.number for r in got] == [1, 2, 3]
@@ -248,3 +253,50 @@ def test_evaluation_while_training_rounds_and_the_time_to_solve(tmp_path):
     assert main([str(d), "--out", str(tmp_path / "out")]) == 0
     report = (tmp_path / "out.md").read_text()
     assert "## Evaluation while training" in report and "evaluation.png" in report
+
+
+def test_the_seeds_of_the_default_configuration_against_their_targets(tmp_path, monkeypatch):
+    """Each target's verdict over the seeds, by how much one is missed and where, and the
+    shipped agent: the best seed by its own evaluation, its evaluated weights copied."""
+    from proto.messages import encode
+    from proto.network import QNetwork, to_weights
+    from report import seeds
+
+    runs = []
+    for seed, (mean, capped, solved_at) in enumerate([(38_391, 2, 20.0), (21_000, 1, 190.0)]):
+        d = _run(tmp_path, f"default-s{seed}", "ddqn", seed, 900, windows=200, preset="best",
+                 eval_mean=mean, capped=capped)
+        _rounds(d, [(1, 10.0, 500.0, 0), (2, solved_at, 12_786.0, 5)])
+        lengths = [100] * 5 + [40_000] + [(30_000 if seed == 0 else 900)] * 10
+        (d / "episodes.jsonl").write_text("".join(json.dumps({
+            "time": 1000.0 + i, "env_steps": 0, "actor": "actor-0", "score": 1, "length": n,
+            "truncated": False, "speed": 13.0, "obstacle": "CACTUS_SMALL"}) + "\n"
+            for i, n in enumerate(lengths)))
+        ev = json.loads((d / "eval.json").read_text())
+        best = tmp_path / "runs" / d.name / "best"
+        best.mkdir(parents=True)
+        (best / "weights.msgpack").write_bytes(encode(to_weights(QNetwork(3), 40 + seed)))
+        ev.update(policy=str(best), weights_version=40 + seed)
+        (d / "eval.json").write_text(json.dumps(ev))
+        runs.append(d)
+    shipped = tmp_path / "shipped"
+    monkeypatch.setattr(seeds, "BEST_AGENT", shipped)
+    assert main([*map(str, runs), "--out", str(tmp_path / "out"), "--ship"]) == 0
+    assert json.loads((shipped / "agent.json").read_text())["run"] == "default-s0"
+    assert (shipped / "weights.msgpack").read_bytes() == \
+        (tmp_path / "runs/default-s0/best/weights.msgpack").read_bytes()
+    md = (tmp_path / "out.md").read_text()
+    assert "| default-s0 | 0 | 33.3 | 38,391, 2 of 2 | 3.5 | 30,000 (10) | yes |" in md
+    assert "| default-s1 | 1 | 33.3 | 21,000, 1 of 2 | 31.8 | 900 (10) | **no** |" in md
+    assert "1 of 2 seeds (3 of the 5 seeds still to run)" in md
+    assert "default-s1: short by 9,000 (1 of 2 episodes ended before the cap, at steps 100-100" in md
+    assert "17.7 min over 2 seeds, met." in md
+    assert "default-s1: 31.8 (by 25 min its best round had 0 of 5 at the cap, mean 500)." in md
+    assert "default-s1: median 900, 4,100 short." in md
+    assert "is default-s0's kept agent, v40" in md
+    # Shipping again changes nothing; weights that are not the evaluated ones are refused.
+    assert main([*map(str, runs), "--out", str(tmp_path / "out"), "--ship"]) == 0
+    (shipped / "agent.json").unlink()
+    (tmp_path / "runs/default-s0/best/weights.msgpack").write_bytes(encode(to_weights(QNetwork(3), 7)))
+    assert main([*map(str, runs), "--out", str(tmp_path / "out"), "--ship"]) == 2
+    assert not (shipped / "agent.json").exists()
