@@ -91,6 +91,7 @@ services:
     <<: *service
     build: {<<: *build, target: replay}
     image: ${DINO_IMAGE_PREFIX:-dino/}replay:${DINO_TAG:-latest}
+    stop_grace_period: 60s  # it writes its snapshot on SIGTERM: 3.2 GB at 500,000 transitions
     secrets: [replay]
     environment:
       - DINO_ROUTER=${DINO_ROUTER:-tcp/router:7447}

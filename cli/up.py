@@ -34,6 +34,7 @@ from .flags import Option, add_options, options, to_flags
 log = logging.getLogger("up")
 
 STOP_GRACE_S = 8.0  # SIGTERM first; whatever still runs after this gets SIGKILL
+REPLAY_STOP_GRACE_S = 60.0  # a replay writes its snapshot on SIGTERM: 3.2 GB at 500,000 transitions
 BACKOFF_S = (1.0, 2.0, 5.0, 10.0, 30.0)  # waits before restart 1, 2, ... of a service
 START_S = 20.0  # a service that fails by itself this soon after its first start is not restarted
 STABLE_S = 60.0  # a service that ran this long starts its back-off again from the first wait
@@ -232,7 +233,8 @@ def _group_alive(proc: subprocess.Popen) -> bool:
 
 
 def stop_all(children: list[Child]) -> None:
-    """SIGTERM every service (actors first, router last), then SIGKILL what is left.
+    """SIGTERM every service (actors first, router last), then SIGKILL what is left after
+    its grace (a replay's is longer: it writes its snapshot).
 
     Only the service's own process gets SIGTERM, so an actor closes its browser itself;
     the group SIGKILL afterwards takes whatever a service left behind.
@@ -241,12 +243,13 @@ def stop_all(children: list[Child]) -> None:
     for _, proc in reversed(procs):
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + STOP_GRACE_S
+    signalled = time.monotonic()
     for name, proc in reversed(procs):
+        grace = REPLAY_STOP_GRACE_S if name.startswith("replay") else STOP_GRACE_S
         try:
-            proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            proc.wait(timeout=max(0.1, signalled + grace - time.monotonic()))
         except subprocess.TimeoutExpired:
-            log.warning("%s did not stop in %.0f s; killing it", name, STOP_GRACE_S)
+            log.warning("%s did not stop in %.0f s; killing it", name, grace)
     for _, proc in procs:
         if proc.poll() is None or _group_alive(proc):
             _signal_group(proc, signal.SIGKILL)

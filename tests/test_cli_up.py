@@ -1,11 +1,15 @@
 """dino up is built from the table of services: every field reachable, with its own default."""
 import dataclasses
+import subprocess
+import sys
+import time
 
 import pytest
 
 from cli.main import _parser
 from cli.presets import PRESETS
 from cli.services import SERVICES
+from cli import up
 from cli.up import OWN, START_S, Child, UpSettings, up_settings
 
 
@@ -84,6 +88,28 @@ def test_only_a_service_own_early_error_stops_the_run():
     child.schedule_restart(soon)
     assert child.restart_at == soon + 1.0 and child.restarts == 1
     assert not child.failed_to_start(1, soon)  # after a restart, errors are faults like any other
+
+
+def test_a_stop_gives_a_replay_the_time_to_write_its_snapshot(monkeypatch):
+    """SIGTERM to all; a replay that takes longer than the others' grace to write its
+    snapshot is waited for, a service that ignores SIGTERM is killed after its grace."""
+    monkeypatch.setattr(up, "STOP_GRACE_S", 1.0)
+    monkeypatch.setattr(up, "REPLAY_STOP_GRACE_S", 6.0)
+    slow_snapshot = ("import signal, sys, time; signal.signal(signal.SIGTERM, lambda *a: "
+                     "(time.sleep(2), sys.exit(0))); print('up', flush=True); time.sleep(60)")
+    deaf = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
+    children = []
+    for name, code in (("replay-0", slow_snapshot), ("actor-0", deaf)):
+        child = Child(name, "-", None)
+        child.proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                                      text=True, start_new_session=True)
+        assert child.proc.stdout.readline() == "up\n"  # its handler is set
+        children.append(child)
+    started = time.monotonic()
+    up.stop_all(children)
+    assert children[0].proc.returncode == 0, "the replay was killed while it wrote"
+    assert children[1].proc.returncode == -9
+    assert 2 <= time.monotonic() - started < 6
 
 
 def test_a_flag_that_services_share_gives_each_service_doc_where_they_differ(capsys):
