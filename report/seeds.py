@@ -123,6 +123,10 @@ def _limited_solve(s: Seed) -> str:
             f"{best.episodes} at the cap, mean {best.score_mean:,.0f})")
 
 
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
+
+
 def _minutes(seconds: float | None) -> str:
     return "never" if seconds is None else f"{seconds / 60:.1f}"
 
@@ -145,7 +149,7 @@ def table(runs: list[Run]) -> str:
     n = len(seeds)
     pending = f" ({SEEDS - n} of the {SEEDS} seeds still to run)" if n < SEEDS else ""
     weak = [s for s in seeds if s.mean < KEPT_MEAN]
-    mean_line = (f"**Every kept agent at least {KEPT_MEAN:,}**: {n - len(weak)} of {n} seeds"
+    mean_line = (f"**Every kept agent at least {KEPT_MEAN:,}**: {n - len(weak)} of {_count(n, 'seed')}"
                  f"{pending}; {sum(s.at_cap == s.episodes for s in seeds)} of them played every "
                  "episode to the cap.")
     mean_line += "".join(f" {s.run.name}: short by {KEPT_MEAN - s.mean:,.0f}{_limited_mean(s)}."
@@ -154,7 +158,7 @@ def table(runs: list[Run]) -> str:
     median = float(np.median(times))
     target = evaluations.SOLVE_TARGET_S
     solve_line = (f"**Median time to solve at most {target // 60} min**: "
-                  f"{_minutes(median if np.isfinite(median) else None)} min over {n} seeds, "
+                  f"{_minutes(median if np.isfinite(median) else None)} min over {_count(n, 'seed')}, "
                   + ("met" if median <= target else
                      f"missed by {_minutes(median - target) if np.isfinite(median) else 'all'} min")
                   + "." + "".join(f" {s.run.name}: {_minutes(s.solve_s)}{_limited_solve(s)}."
@@ -163,7 +167,7 @@ def table(runs: list[Run]) -> str:
     told = [s for s in seeds if s.holds is not None]
     hold_line = (f"**No collapse** (next {collapse.AFTER} episodes' median at least "
                  f"{collapse.HOLDS:,} steps, or all that followed where fewer did): "
-                 f"{len(told) - len(fell)} of {len(told)} runs that had a long episode with "
+                 f"{len(told) - len(fell)} of {_count(len(told), 'run')} that had a long episode with "
                  "any after it." + "".join(
                      f" {s.run.name}: median {s.after.next_median:,.0f}, "
                      f"{collapse.HOLDS - s.after.next_median:,.0f} short." for s in fell))
