@@ -19,7 +19,9 @@ from .results import Run
 LONG = 30_000
 """A training episode of this many steps or more is long."""
 AFTER = 10
-"""The episodes after the first long one whose median length is the collapse figure."""
+"""The episodes after the first long one whose median length is the collapse figure. One cut
+short (an evaluation round asked for the actor, or the run stopped) counts only if it had
+reached HOLDS steps by then: before, it says nothing of whether the agent would have."""
 HOLDS = 5_000
 """No collapse: that median is at least this many steps."""
 
@@ -80,7 +82,7 @@ class Collapse:
     length: int
     before: Held  # what the replay held as it began
     after: Held  # and as it ended
-    next_lengths: list[int]  # up to AFTER episodes after it
+    next_lengths: list[int]  # up to AFTER episodes after it that tell (AFTER)
 
     @property
     def next_median(self) -> float | None:
@@ -120,4 +122,5 @@ def first_collapse(run: Run) -> Collapse | None:
     empty = Held(0, float("nan"), float("nan"))
     before = held_after(lengths, first - 1, capacity, curve, top) if first else empty
     return Collapse(first, lengths[first], before, held_after(lengths, first, capacity, curve, top),
-                    lengths[first + 1:first + 1 + AFTER])
+                    [e["length"] for e in run.episodes[first + 1:]
+                     if not e["truncated"] or e["length"] >= HOLDS][:AFTER])

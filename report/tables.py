@@ -339,7 +339,9 @@ def collapse_table(runs: list[Run]) -> str:
         "and what the replay held around it, reconstructed from the run's episodes (a FIFO of "
         "its capacity, sampled uniformly: what it samples is what it holds). The game reaches "
         f"its top speed at step {min(tops):,}-{max(tops):,} of an episode (measured from the "
-        "episodes' speed at their end).", "\n".join(rows)])
+        "episodes' speed at their end). An episode cut short (by an evaluation round, or as the "
+        f"run stopped) before {collapse.HOLDS:,} steps is not among the next {collapse.AFTER}: "
+        "it cannot tell.", "\n".join(rows)])
 
 
 def write_report(runs: list[Run], out: Path) -> Path:

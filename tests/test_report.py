@@ -198,10 +198,11 @@ def test_what_the_replay_held_around_the_first_long_episode(tmp_path):
 
     d = _run(tmp_path, "r", "ddqn", 0, 100, replay={"capacity": 1_000}, dueling=True)
     # Speed 6 at step 0, +0.01 a step, top speed 8 from step 200; then a 40,000-step
-    # episode and twelve short ones.
-    lengths = [100, 150, 200, 300] * 3 + [40_000] + [50] * 12
+    # episode and thirteen short ones. Both the long one and the first short one were cut short
+    # by an evaluation round (truncated): the long one counts, the short one cannot tell.
+    lengths = [100, 150, 200, 300] * 3 + [40_000, 3] + [50] * 12
     episodes = [{"time": 1000.0 + i, "env_steps": 0, "actor": "actor-0", "score": 1,
-                 "length": n, "truncated": False, "speed": min(8.0, 6.0 + 0.01 * n),
+                 "length": n, "truncated": n in (3, 40_000), "speed": min(8.0, 6.0 + 0.01 * n),
                  "obstacle": "cactusSmall"} for i, n in enumerate(lengths)]
     (d / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in episodes))
     run = Run.load(d)
@@ -267,10 +268,12 @@ def test_the_seeds_of_the_default_configuration_against_their_targets(tmp_path, 
         d = _run(tmp_path, f"default-s{seed}", "ddqn", seed, 900, windows=200, preset="best",
                  eval_mean=mean, capped=capped)
         _rounds(d, [(1, 10.0, 500.0, 0), (2, solved_at, 12_786.0, 5)])
+        # Seed 0's episodes after its long one are all cut short by evaluation rounds, late
+        # enough to count.
         lengths = [100] * 5 + [40_000] + [(30_000 if seed == 0 else 900)] * 10
         (d / "episodes.jsonl").write_text("".join(json.dumps({
             "time": 1000.0 + i, "env_steps": 0, "actor": "actor-0", "score": 1, "length": n,
-            "truncated": False, "speed": 13.0, "obstacle": "CACTUS_SMALL"}) + "\n"
+            "truncated": n == 30_000, "speed": 13.0, "obstacle": "CACTUS_SMALL"}) + "\n"
             for i, n in enumerate(lengths)))
         ev = json.loads((d / "eval.json").read_text())
         best = tmp_path / "runs" / d.name / "best"
