@@ -98,9 +98,9 @@ class Evaluations:
         the figures of a round answered now, with ``best`` True if it became the best.
         ``payload_of(version)`` gives the encoded weights of a recent version, or None."""
         answered = self._answer(now, payload_of)
-        if self._pending is not None and len(self._pinned) < PINNED and version not in self._pinned:
-            self._pin(version, payload_of)
         if self._pending is not None:
+            if len(self._pinned) < PINNED and version not in self._pinned:
+                self._pin(version, payload_of)
             request, _, asked = self._pending
             if request.actor not in alive or now - asked > self.settings.eval_timeout_s:
                 self.abandoned += 1

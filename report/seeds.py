@@ -84,7 +84,7 @@ def ship(run: Run) -> bool:
     if shipped.is_file() and json.loads(shipped.read_text()).get("run") == run.name:
         return False
     source = Path(ev["policy"])
-    weights = source / WEIGHTS_FILE if source.suffix != ".msgpack" else source
+    weights = source / WEIGHTS_FILE if source.is_dir() else source
     if not weights.is_file():
         raise FileNotFoundError(f"{run.name}'s kept agent {weights} is not here: ship it on the "
                                 "machine that trained it (its runs/ folder)")
